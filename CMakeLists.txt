@@ -1,0 +1,62 @@
+cmake_minimum_required(VERSION 3.16)
+project(coprou VERSION 0.1.0 LANGUAGES CXX)
+
+option(COPROU_BUILD_TESTS "Build the Catch2 test suite" ON)
+option(COPROU_BUILD_EXAMPLES "Build the coprou command-line tool" ON)
+option(COPROU_BUILD_BENCHMARKS "Build coprou-bench" ON)
+option(COPROU_INSTALL "Generate install rules" ON)
+option(COPROU_USE_BLAS "Let Eigen hand large products to an installed BLAS (EIGEN_USE_BLAS)" OFF)
+set(COPROU_SHARED_DIR "${PROJECT_SOURCE_DIR}/../shared" CACHE PATH
+    "Folder with the read-only parity and KITTI reference data")
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(OpenMP)
+find_package(nlohmann_json 3 REQUIRED)
+
+add_library(coprou INTERFACE)
+add_library(coprou::coprou ALIAS coprou)
+target_include_directories(coprou INTERFACE
+  $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:include>)
+target_compile_features(coprou INTERFACE cxx_std_17)
+target_link_libraries(coprou INTERFACE Eigen3::Eigen nlohmann_json::nlohmann_json)
+if(OpenMP_CXX_FOUND)
+  target_link_libraries(coprou INTERFACE OpenMP::OpenMP_CXX)
+endif()
+if(COPROU_USE_BLAS)
+  find_package(BLAS REQUIRED)
+  target_compile_definitions(coprou INTERFACE EIGEN_USE_BLAS)
+  target_link_libraries(coprou INTERFACE ${BLAS_LIBRARIES})
+endif()
+
+# stb (Debian's libstb-dev): header-only, compiled once in our own translation unit.
+find_path(COPROU_STB_INCLUDE_DIR stb/stb_image.h)
+
+if(COPROU_BUILD_EXAMPLES)
+  add_subdirectory(examples/coprou)
+endif()
+if(COPROU_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()
+if(COPROU_BUILD_BENCHMARKS AND EXISTS ${PROJECT_SOURCE_DIR}/bench/CMakeLists.txt)
+  add_subdirectory(bench)
+endif()
+
+if(COPROU_INSTALL)
+  include(GNUInstallDirs)
+  install(DIRECTORY include/coprou DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  install(TARGETS coprou EXPORT coprouTargets)
+  install(EXPORT coprouTargets NAMESPACE coprou:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/coprou)
+  if(TARGET coprou_tool)
+    install(TARGETS coprou_tool RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+  endif()
+endif()

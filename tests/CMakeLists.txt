@@ -1,0 +1,19 @@
+find_package(Catch2 2 REQUIRED)
+include(Catch)
+
+# One Catch2 main, compiled once; every tests/test_*.cpp becomes its own executable so that
+# areas build in parallel and a failing area is easy to run alone.
+add_library(coprou_catch_main STATIC catch_main.cpp)
+target_link_libraries(coprou_catch_main PUBLIC Catch2::Catch2)
+
+file(GLOB COPROU_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
+foreach(src ${COPROU_TEST_SOURCES})
+  get_filename_component(name ${src} NAME_WE)
+  add_executable(${name} ${src})
+  target_link_libraries(${name} PRIVATE coprou::coprou coprou_catch_main)
+  target_compile_definitions(${name} PRIVATE
+    COPROU_SHARED_DIR="${COPROU_SHARED_DIR}"
+    COPROU_BINARY_DIR="${PROJECT_BINARY_DIR}"
+    COPROU_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  catch_discover_tests(${name} TEST_PREFIX "${name}:" DISCOVERY_TIMEOUT 60)
+endforeach()
