@@ -15,5 +15,8 @@ foreach(src ${COPROU_TEST_SOURCES})
     COPROU_SHARED_DIR="${COPROU_SHARED_DIR}"
     COPROU_BINARY_DIR="${PROJECT_BINARY_DIR}"
     COPROU_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  if(TARGET coprou_tool)
+    add_dependencies(${name} coprou_tool)  # tests may run build/bin/coprou
+  endif()
   catch_discover_tests(${name} TEST_PREFIX "${name}:" DISCOVERY_TIMEOUT 60)
 endforeach()
