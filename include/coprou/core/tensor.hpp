@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include <Eigen/Dense>
 #include <unsupported/Eigen/CXX11/Tensor>
 
 #include "coprou/core/error.hpp"
@@ -68,8 +69,8 @@ void check_shape(const Tensor<T, Rank>& t, const std::array<Index, Rank>& expect
 }
 
 /// Resizes `t` to `dims` (no allocation if the size is unchanged) and sets it to zero.
-template <typename T, int Rank>
-void resize_zero(Tensor<T, Rank>& t, const std::array<Index, Rank>& dims) {
+template <typename T, int Rank, typename Dims>
+void resize_zero(Tensor<T, Rank>& t, const Dims& dims) {
   bool same = true;
   for (int i = 0; i < Rank; ++i) same = same && t.dimension(i) == dims[i];
   if (!same) t.resize(dims);
@@ -77,8 +78,8 @@ void resize_zero(Tensor<T, Rank>& t, const std::array<Index, Rank>& dims) {
 }
 
 /// Resizes without clearing (no allocation when the shape is unchanged).
-template <typename T, int Rank>
-void ensure_shape(Tensor<T, Rank>& t, const std::array<Index, Rank>& dims) {
+template <typename T, int Rank, typename Dims>
+void ensure_shape(Tensor<T, Rank>& t, const Dims& dims) {
   bool same = true;
   for (int i = 0; i < Rank; ++i) same = same && t.dimension(i) == dims[i];
   if (!same) t.resize(dims);

@@ -1,0 +1,191 @@
+// One pairwise term L(T ← S) (SPEC §3.1–3.9): the reference S warped into the target T with
+// the target depth and the pose T→S, its photometric and geometry masked means.
+//
+//   Ĩ, D̃, Σ̃ = sample(I_S, D_S, Σ_S) at the warp;  Σ̃ ← clamp(Σ̃, 0, 1)
+//   L1 = |I_T − Ĩ| (clamped in sc-depth);  r = 0.15·L1 + 0.85·ssim_loss(I_T, Ĩ)
+//   diff = clamp(|Z − D̃|/(Z + D̃), 0, 1);  r ← r·(1 − diff) with the self-discovered mask
+//   photometric map = r/σ_eff + log σ_eff  (r without uncertainty)
+//   geometry map    = diff·(1 − σ_eff)[constant]  or  diff
+//   M = auto-mask · valid;  photometric = masked_mean(photo map, M), geometry likewise.
+// The caches live in the object, so one PairwiseTerm per term keeps each term's activations.
+#pragma once
+
+#include "coprou/geometry/warp.hpp"
+#include "coprou/loss/config.hpp"
+#include "coprou/loss/geometry.hpp"
+#include "coprou/loss/masks.hpp"
+#include "coprou/loss/photometric.hpp"
+#include "coprou/loss/ssim.hpp"
+
+namespace coprou {
+
+template <typename T>
+struct PairwiseInputs {
+  const Tensor4<T>* tgt_img = nullptr;    ///< [B,3,H,W] I_T
+  const Tensor4<T>* ref_img = nullptr;    ///< [B,3,H,W] I_S
+  const Tensor4<T>* tgt_depth = nullptr;  ///< [B,1,H,W] D_T
+  const Tensor4<T>* ref_depth = nullptr;  ///< [B,1,H,W] D_S
+  const Tensor4<T>* tgt_sigma = nullptr;  ///< [B,1,H,W] Σ_T (unused without uncertainty)
+  const Tensor4<T>* ref_sigma = nullptr;  ///< [B,1,H,W] Σ_S (read only in `combined`)
+  const Tensor2<T>* pose = nullptr;       ///< [B,6] T → S
+  const Tensor3<T>* intrinsics = nullptr; ///< [B,3,3]
+};
+
+/// Gradient destinations (accumulated; any may be null).
+template <typename T>
+struct PairwiseGrads {
+  Tensor4<T>* tgt_depth = nullptr;
+  Tensor4<T>* ref_depth = nullptr;
+  Tensor4<T>* tgt_sigma = nullptr;
+  Tensor4<T>* ref_sigma = nullptr;
+  Tensor2<T>* pose = nullptr;
+};
+
+struct PairwiseStats {
+  double photometric = 0, geometry = 0;
+  MaskedMean photo_mean, geo_mean;
+  double valid_inbounds = 0;  ///< in-image count before the auto-mask
+};
+
+template <typename T>
+class PairwiseTerm {
+ public:
+  WarpCache<T> warp;
+  Tensor4<T> warped_img, warped_depth, warped_sigma_raw, warped_sigma;  // Ĩ, D̃, Σ̃ before/after clamp
+  Tensor4<T> l1, ssim_loss, r, r_weighted, sigma_eff, photo_map, diff, geo_weight, geo_map, mask;
+  SsimCache<T> ssim_cache;
+
+  PairwiseStats forward(const LossConfig& cfg, const PairwiseInputs<T>& in) {
+    const Tensor4<T>& I_T = *in.tgt_img;
+    const Tensor4<T>& I_S = *in.ref_img;
+    warp_forward(*in.tgt_depth, *in.pose, *in.intrinsics, cfg.warp, warp);
+    sample_forward(I_S, warp, warped_img);
+    sample_forward(*in.ref_depth, warp, warped_depth);
+    const bool combined = cfg.uncertainty == UncertaintyMode::combined;
+    if (combined) {
+      sample_forward(*in.ref_sigma, warp, warped_sigma_raw);
+      clamp_forward(warped_sigma_raw, static_cast<T>(cfg.sigma_min), static_cast<T>(cfg.sigma_max), warped_sigma);
+    }
+    if (cfg.with_ssim) ssim_forward(I_T, warped_img, cfg.ssim, ssim_cache, ssim_loss);
+    residual_forward(I_T, warped_img, cfg.with_ssim ? &ssim_loss : nullptr, static_cast<T>(cfg.alpha), cfg.clamp_l1,
+                     l1, r);
+    auto_mask_forward(cfg.auto_mask, I_T, I_S, l1, warp.valid, mask);
+    geometry_diff_forward(warp.computed_depth, warped_depth, diff);
+
+    const Index B = I_T.dimension(0), C = I_T.dimension(1), plane = I_T.dimension(2) * I_T.dimension(3);
+    ensure_shape(r_weighted, dims_of(r));
+    for (Index b = 0; b < B; ++b)
+      for (Index c = 0; c < C; ++c) {
+        const T* rp = &r(b, c, 0, 0);
+        const T* dp = &diff(b, 0, 0, 0);
+        T* op = &r_weighted(b, c, 0, 0);
+        for (Index i = 0; i < plane; ++i) op[i] = cfg.self_mask == SelfMask::off ? rp[i] : rp[i] * (T(1) - dp[i]);
+      }
+    if (cfg.uses_sigma()) {
+      sigma_eff_forward(cfg.uncertainty, *in.tgt_sigma, combined ? &warped_sigma : nullptr, sigma_eff);
+      laplace_nll_forward(r_weighted, sigma_eff, photo_map);
+    } else {
+      photo_map = r_weighted;
+    }
+    ensure_shape(geo_weight, dims_of(diff));
+    ensure_shape(geo_map, dims_of(diff));
+    const bool sigma_weight = cfg.geometry_weighting == GeometryWeighting::sigma && cfg.uses_sigma();
+    for (Index i = 0; i < diff.size(); ++i) {
+      geo_weight.data()[i] = sigma_weight ? T(1) - sigma_eff.data()[i] : T(1);
+      geo_map.data()[i] = diff.data()[i] * geo_weight.data()[i];
+    }
+
+    PairwiseStats s;
+    s.photo_mean = masked_mean_forward(photo_map, mask, cfg.masked_mean);
+    s.geo_mean = masked_mean_forward(geo_map, mask, cfg.masked_mean);
+    s.photometric = s.photo_mean.value;
+    s.geometry = s.geo_mean.value;
+    for (Index i = 0; i < warp.valid.size(); ++i) s.valid_inbounds += static_cast<double>(warp.valid.data()[i]);
+    stats_ = s;
+    return s;
+  }
+
+  /// Accumulates the gradients of d_photo·photometric + d_geo·geometry into `g`.
+  void backward(const LossConfig& cfg, const PairwiseInputs<T>& in, double d_photo, double d_geo,
+                const PairwiseGrads<T>& g) {
+    const Tensor4<T>& I_T = *in.tgt_img;
+    const auto img_dims = dims_of(I_T);
+    const auto map_dims = dims_of(diff);
+    const Index B = img_dims[0], C = img_dims[1], plane = img_dims[2] * img_dims[3];
+    resize_zero(d_photo_map_, img_dims);
+    resize_zero(d_geo_map_, map_dims);
+    masked_mean_backward(mask, stats_.photo_mean, d_photo, d_photo_map_);
+    masked_mean_backward(mask, stats_.geo_mean, d_geo, d_geo_map_);
+
+    // photometric map → r_weighted (and σ_eff)
+    resize_zero(d_r_weighted_, img_dims);
+    resize_zero(d_sigma_eff_, map_dims);
+    if (cfg.uses_sigma())
+      laplace_nll_backward(r_weighted, sigma_eff, d_photo_map_, &d_r_weighted_, &d_sigma_eff_);
+    else
+      d_r_weighted_ = d_photo_map_;
+
+    // r_weighted = r·(1 − diff) → r, and diff when the mask keeps its gradient
+    resize_zero(d_diff_, map_dims);
+    resize_zero(d_r_, img_dims);
+    for (Index b = 0; b < B; ++b)
+      for (Index c = 0; c < C; ++c) {
+        const T* gp = &d_r_weighted_(b, c, 0, 0);
+        const T* rp = &r(b, c, 0, 0);
+        const T* dp = &diff(b, 0, 0, 0);
+        T* dr = &d_r_(b, c, 0, 0);
+        T* dd = &d_diff_(b, 0, 0, 0);
+        for (Index i = 0; i < plane; ++i) {
+          if (cfg.self_mask == SelfMask::off) {
+            dr[i] += gp[i];
+          } else {
+            dr[i] += gp[i] * (T(1) - dp[i]);
+            if (cfg.self_mask == SelfMask::with_gradient) dd[i] -= gp[i] * rp[i];
+          }
+        }
+      }
+    // geometry map = diff · w, w constant
+    for (Index i = 0; i < diff.size(); ++i) d_diff_.data()[i] += d_geo_map_.data()[i] * geo_weight.data()[i];
+
+    const std::array<Index, 3> d3{warp.B, warp.H, warp.W};
+    resize_zero(d_Z_, d3);
+    resize_zero(d_ix_, d3);
+    resize_zero(d_iy_, d3);
+    resize_zero(d_warped_depth_, map_dims);
+    geometry_diff_backward(warp.computed_depth, warped_depth, d_diff_, &d_Z_, &d_warped_depth_);
+
+    const bool combined = cfg.uncertainty == UncertaintyMode::combined;
+    if (cfg.uses_sigma()) {
+      resize_zero(d_warped_sigma_, map_dims);
+      sigma_eff_backward(cfg.uncertainty, *in.tgt_sigma, combined ? &warped_sigma : nullptr, sigma_eff, d_sigma_eff_,
+                         g.tgt_sigma, combined ? &d_warped_sigma_ : nullptr);
+    }
+
+    resize_zero(d_warped_img_, img_dims);
+    if (cfg.with_ssim) resize_zero(d_ssim_, img_dims);
+    residual_backward(I_T, warped_img, cfg.with_ssim, static_cast<T>(cfg.alpha), cfg.clamp_l1, d_r_, d_warped_img_,
+                      cfg.with_ssim ? &d_ssim_ : nullptr);
+    if (cfg.with_ssim)
+      ssim_backward(I_T, warped_img, ssim_cache, d_ssim_, static_cast<Tensor4<T>*>(nullptr), &d_warped_img_);
+
+    sample_backward(*in.ref_img, warp, d_warped_img_, static_cast<Tensor4<T>*>(nullptr), &d_ix_, &d_iy_);
+    sample_backward(*in.ref_depth, warp, d_warped_depth_, g.ref_depth, &d_ix_, &d_iy_);
+    if (combined) {
+      resize_zero(d_warped_sigma_raw_, map_dims);
+      clamp_backward(warped_sigma_raw, static_cast<T>(cfg.sigma_min), static_cast<T>(cfg.sigma_max), d_warped_sigma_,
+                     d_warped_sigma_raw_);
+      sample_backward(*in.ref_sigma, warp, d_warped_sigma_raw_, g.ref_sigma, &d_ix_, &d_iy_);
+    }
+    warp_backward(*in.tgt_depth, warp, &d_ix_, &d_iy_, &d_Z_, g.tgt_depth, g.pose);
+  }
+
+  const PairwiseStats& stats() const { return stats_; }
+
+ private:
+  PairwiseStats stats_;
+  Tensor4<T> d_photo_map_, d_geo_map_, d_r_weighted_, d_sigma_eff_, d_diff_, d_r_, d_warped_depth_, d_warped_sigma_,
+      d_warped_sigma_raw_, d_warped_img_, d_ssim_;
+  Tensor3<T> d_Z_, d_ix_, d_iy_;
+};
+
+}  // namespace coprou
