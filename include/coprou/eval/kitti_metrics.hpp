@@ -144,6 +144,7 @@ struct EvalResult {
   size_t gt_frames = 0;
   size_t rpe_pairs = 0;  ///< consecutive frame pairs (k, k+1) both predicted
   double gt_path_length = 0;  ///< [m] over all GT frames
+  double covered_path_length = 0;  ///< [m] of GT path from the first to the last predicted frame
   Similarity similarity;      ///< the fitted alignment
   std::vector<SegmentError> segment_errors;
   std::vector<LengthError> per_length;
@@ -278,7 +279,9 @@ inline EvalResult evaluate(const TrajectoryPair& pair, const EvalOptions& opt = 
     r.rpe_trans = rt / static_cast<double>(r.rpe_pairs);
     r.rpe_rot = rr / static_cast<double>(r.rpe_pairs) * 180.0 / kPi;
   }
-  r.gt_path_length = trajectory_distances(r.gt).back();
+  const std::vector<double> d = trajectory_distances(r.gt);
+  r.gt_path_length = d.back();
+  r.covered_path_length = d[pair.pred_frames.back()] - d[k0];
   return r;
 }
 

@@ -117,6 +117,15 @@ class Objective {
 
   const PairwiseTerm<T>& term(size_t i) const { return terms_.at(i); }
 
+  /// Holds the stop-gradient weights of every term at their current values (call after a
+  /// forward); later forwards reuse them. For finite-difference checks of whole presets.
+  void freeze_constant_weights() {
+    for (auto& t : terms_) t.freeze();
+  }
+  void unfreeze_constant_weights() {
+    for (auto& t : terms_) t.unfreeze();
+  }
+
  private:
   template <typename P>
   static P* at(const std::vector<P*>& v, size_t k) {

@@ -55,6 +55,17 @@ class PairwiseTerm {
   Tensor4<T> l1, ssim_loss, r, r_weighted, sigma_eff, photo_map, diff, geo_weight, geo_map, mask;
   SsimCache<T> ssim_cache;
 
+  /// Gradient checks of a preset with a stop-gradient (SPEC §3): `freeze()` records the current
+  /// constant weights — (1 − σ_eff) of the `sigma` geometry weighting and (1 − diff) of the
+  /// `constant` self-discovered mask — and later forwards reuse them instead of recomputing, so
+  /// a finite difference sees exactly the function whose gradient backward computes.
+  void freeze() {
+    frozen_geo_weight_ = geo_weight;
+    frozen_self_weight_ = self_weight_;
+    frozen_ = true;
+  }
+  void unfreeze() { frozen_ = false; }
+
   PairwiseStats forward(const LossConfig& cfg, const PairwiseInputs<T>& in) {
     const Tensor4<T>& I_T = *in.tgt_img;
     const Tensor4<T>& I_S = *in.ref_img;
@@ -73,13 +84,18 @@ class PairwiseTerm {
     geometry_diff_forward(warp.computed_depth, warped_depth, diff);
 
     const Index B = I_T.dimension(0), C = I_T.dimension(1), plane = I_T.dimension(2) * I_T.dimension(3);
+    ensure_shape(self_weight_, dims_of(diff));
+    for (Index i = 0; i < diff.size(); ++i) self_weight_.data()[i] = T(1) - diff.data()[i];
+    const bool freeze_self = frozen_ && cfg.self_mask == SelfMask::constant;
+    self_weight_frozen_ = freeze_self;
+    const Tensor4<T>& self_w = self_used_weight();
     ensure_shape(r_weighted, dims_of(r));
     for (Index b = 0; b < B; ++b)
       for (Index c = 0; c < C; ++c) {
         const T* rp = &r(b, c, 0, 0);
-        const T* dp = &diff(b, 0, 0, 0);
+        const T* wp = &self_w(b, 0, 0, 0);
         T* op = &r_weighted(b, c, 0, 0);
-        for (Index i = 0; i < plane; ++i) op[i] = cfg.self_mask == SelfMask::off ? rp[i] : rp[i] * (T(1) - dp[i]);
+        for (Index i = 0; i < plane; ++i) op[i] = cfg.self_mask == SelfMask::off ? rp[i] : rp[i] * wp[i];
       }
     if (cfg.uses_sigma()) {
       sigma_eff_forward(cfg.uncertainty, *in.tgt_sigma, combined ? &warped_sigma : nullptr, sigma_eff);
@@ -92,6 +108,7 @@ class PairwiseTerm {
     const bool sigma_weight = cfg.geometry_weighting == GeometryWeighting::sigma && cfg.uses_sigma();
     for (Index i = 0; i < diff.size(); ++i) {
       geo_weight.data()[i] = sigma_weight ? T(1) - sigma_eff.data()[i] : T(1);
+      if (frozen_ && sigma_weight) geo_weight.data()[i] = frozen_geo_weight_.data()[i];
       geo_map.data()[i] = diff.data()[i] * geo_weight.data()[i];
     }
 
@@ -132,14 +149,14 @@ class PairwiseTerm {
       for (Index c = 0; c < C; ++c) {
         const T* gp = &d_r_weighted_(b, c, 0, 0);
         const T* rp = &r(b, c, 0, 0);
-        const T* dp = &diff(b, 0, 0, 0);
+        const T* wp = &self_used_weight()(b, 0, 0, 0);
         T* dr = &d_r_(b, c, 0, 0);
         T* dd = &d_diff_(b, 0, 0, 0);
         for (Index i = 0; i < plane; ++i) {
           if (cfg.self_mask == SelfMask::off) {
             dr[i] += gp[i];
           } else {
-            dr[i] += gp[i] * (T(1) - dp[i]);
+            dr[i] += gp[i] * wp[i];
             if (cfg.self_mask == SelfMask::with_gradient) dd[i] -= gp[i] * rp[i];
           }
         }
@@ -182,7 +199,11 @@ class PairwiseTerm {
   const PairwiseStats& stats() const { return stats_; }
 
  private:
+  const Tensor4<T>& self_used_weight() const { return self_weight_frozen_ ? frozen_self_weight_ : self_weight_; }
+
   PairwiseStats stats_;
+  bool frozen_ = false, self_weight_frozen_ = false;
+  Tensor4<T> self_weight_, frozen_geo_weight_, frozen_self_weight_;
   Tensor4<T> d_photo_map_, d_geo_map_, d_r_weighted_, d_sigma_eff_, d_diff_, d_r_, d_warped_depth_, d_warped_sigma_,
       d_warped_sigma_raw_, d_warped_img_, d_ssim_;
   Tensor3<T> d_Z_, d_ix_, d_iy_;

@@ -1,0 +1,91 @@
+// Elementwise activations. Each backward uses the forward's OUTPUT y (so the input need not be
+// kept, and forward may run in place):
+//   ReLU     y = max(x, 0)                    dy/dx = [y > 0]
+//   ELU      y = x (x > 0), eˣ − 1 (x ≤ 0)    dy/dx = 1 (y > 0), y + 1 (y ≤ 0)   (α = 1)
+//   Sigmoid  y = 1/(1 + e⁻ˣ)                  dy/dx = y(1 − y)
+// Backward accumulates: dx += dy · dy/dx.  Shapes: any rank-4 tensor, dx/dy/y the same shape.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+
+#include "coprou/core/parallel.hpp"
+#include "coprou/core/tensor.hpp"
+
+namespace coprou {
+namespace nn {
+
+namespace detail {
+template <typename T, typename Fn>
+void elementwise(Index n, Fn&& fn) {
+  const Index chunk = 1 << 14;
+  parallel_for((n + chunk - 1) / chunk, [&](int64_t k) {
+    const Index end = std::min<Index>(n, (k + 1) * chunk);
+    for (Index i = k * chunk; i < end; ++i) fn(i);
+  });
+}
+}  // namespace detail
+
+template <typename T, int R>
+void relu_forward(const Tensor<T, R>& x, Tensor<T, R>& y) {
+  ensure_dims(y, dims_of(x));
+  const T* a = x.data();
+  T* b = y.data();
+  detail::elementwise<T>(x.size(), [&](Index i) { b[i] = a[i] > T(0) ? a[i] : T(0); });
+}
+template <typename T, int R>
+void relu_inplace(Tensor<T, R>& x) {
+  T* a = x.data();
+  detail::elementwise<T>(x.size(), [&](Index i) { a[i] = a[i] > T(0) ? a[i] : T(0); });
+}
+template <typename T, int R>
+void relu_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& dx) {
+  check_shape(dx, dims_of(y), "relu_backward: dx");
+  const T *o = y.data(), *g = dy.data();
+  T* d = dx.data();
+  detail::elementwise<T>(y.size(), [&](Index i) {
+    if (o[i] > T(0)) d[i] += g[i];
+  });
+}
+/// dy ← dy·[y > 0] in place (the ReLU backward when dy is scratch owned by the caller).
+template <typename T, int R>
+void relu_mask_inplace(const Tensor<T, R>& y, Tensor<T, R>& dy) {
+  const T* o = y.data();
+  T* g = dy.data();
+  detail::elementwise<T>(y.size(), [&](Index i) {
+    if (!(o[i] > T(0))) g[i] = T(0);
+  });
+}
+
+template <typename T, int R>
+void elu_forward(const Tensor<T, R>& x, Tensor<T, R>& y) {
+  ensure_dims(y, dims_of(x));
+  const T* a = x.data();
+  T* b = y.data();
+  detail::elementwise<T>(x.size(), [&](Index i) { b[i] = a[i] > T(0) ? a[i] : std::expm1(a[i]); });
+}
+template <typename T, int R>
+void elu_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& dx) {
+  check_shape(dx, dims_of(y), "elu_backward: dx");
+  const T *o = y.data(), *g = dy.data();
+  T* d = dx.data();
+  detail::elementwise<T>(y.size(), [&](Index i) { d[i] += o[i] > T(0) ? g[i] : g[i] * (o[i] + T(1)); });
+}
+
+template <typename T, int R>
+void sigmoid_forward(const Tensor<T, R>& x, Tensor<T, R>& y) {
+  ensure_dims(y, dims_of(x));
+  const T* a = x.data();
+  T* b = y.data();
+  detail::elementwise<T>(x.size(), [&](Index i) { b[i] = T(1) / (T(1) + std::exp(-a[i])); });
+}
+template <typename T, int R>
+void sigmoid_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& dx) {
+  check_shape(dx, dims_of(y), "sigmoid_backward: dx");
+  const T *o = y.data(), *g = dy.data();
+  T* d = dx.data();
+  detail::elementwise<T>(y.size(), [&](Index i) { d[i] += g[i] * o[i] * (T(1) - o[i]); });
+}
+
+}  // namespace nn
+}  // namespace coprou

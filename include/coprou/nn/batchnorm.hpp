@@ -1,0 +1,151 @@
+// BatchNorm2d, per channel c over the B·H·W values of that channel (N of them):
+//   training:   μ = mean(x), σ² = mean((x − μ)²) (biased), x̂ = (x − μ)/sqrt(σ² + ε),
+//               y = γ x̂ + β; running_mean ← (1−m)·running_mean + m·μ,
+//               running_var ← (1−m)·running_var + m·σ²·N/(N−1) (unbiased), num_batches_tracked += 1
+//   evaluation: x̂ = (x − running_mean)/sqrt(running_var + ε), y = γ x̂ + β (a per-channel
+//               scale a = γ/sqrt(running_var + ε) and shift β − running_mean·a)
+// m = 0.1, ε = 1e-5 (PyTorch's defaults). Backward in training goes through μ and σ²:
+//   dx = γ/(N·sqrt(σ²+ε)) · (N·dy − Σdy − x̂·Σ(dy·x̂)),   dγ += Σ dy·x̂,   dβ += Σ dy
+// and in evaluation the statistics are constants: dx = a·dy.
+#pragma once
+
+#include <cmath>
+#include <string>
+
+#include "coprou/core/error.hpp"
+#include "coprou/core/parallel.hpp"
+#include "coprou/core/tensor.hpp"
+#include "coprou/nn/param.hpp"
+
+namespace coprou {
+namespace nn {
+
+/// One BatchNorm2d call: x̂ and the per-channel 1/sqrt(var + ε) (batch or running).
+template <typename T>
+struct BatchNormCache {
+  Tensor4<T> xhat;     // [B,C,H,W]
+  Tensor1<T> inv_std;  // [C]
+  bool training = false;
+};
+
+template <typename T>
+class BatchNorm2d {
+ public:
+  Index channels = 0;
+  double momentum = 0.1, eps = 1e-5;
+  bool training = false;
+  Param<T, 1> weight, bias;                 // γ, β  [C]
+  Tensor1<T> running_mean, running_var;     // [C]
+  int64_t num_batches_tracked = 0;
+
+  BatchNorm2d() = default;
+  explicit BatchNorm2d(Index c) : channels(c) {
+    weight.resize({c});
+    bias.resize({c});
+    weight.value.setConstant(T(1));
+    running_mean.resize(c);
+    running_mean.setZero();
+    running_var.resize(c);
+    running_var.setConstant(T(1));
+  }
+
+  void visit(const std::string& prefix, const ParamVisitor<T>& fn) {
+    weight.visit(prefix + "weight", fn);
+    bias.visit(prefix + "bias", fn);
+    visit_buffer(prefix + "running_mean", running_mean, fn);
+    visit_buffer(prefix + "running_var", running_var, fn);
+    visit_counter<T>(prefix + "num_batches_tracked", num_batches_tracked, fn);
+  }
+
+  // x [B,C,H,W] → y [B,C,H,W] (y may not alias x). Training mode updates the running stats.
+  void forward(const Tensor4<T>& x, Tensor4<T>& y, BatchNormCache<T>& cache) {
+    const Index B = x.dimension(0), C = x.dimension(1), HW = x.dimension(2) * x.dimension(3);
+    check(C == channels, "BatchNorm2d: input has ", C, " channels, expected ", channels);
+    ensure_dims(y, dims_of(x));
+    ensure_dims(cache.xhat, dims_of(x));
+    ensure_dims(cache.inv_std, {C});
+    cache.training = training;
+    const Index N = B * HW;
+    if (training) check(N > 1, "BatchNorm2d: training needs more than one value per channel");
+    parallel_for(C, [&](int64_t c) {
+      T mean, inv;
+      if (training) {
+        // Two passes in double: the mean, then the centred second moment.
+        double s = 0;
+        for (Index b = 0; b < B; ++b) {
+          const T* p = x.data() + (b * C + c) * HW;
+          for (Index i = 0; i < HW; ++i) s += p[i];
+        }
+        const double mu = s / N;
+        double v = 0;
+        for (Index b = 0; b < B; ++b) {
+          const T* p = x.data() + (b * C + c) * HW;
+          for (Index i = 0; i < HW; ++i) v += (p[i] - mu) * (p[i] - mu);
+        }
+        const double var = v / N;
+        mean = T(mu);
+        inv = T(1.0 / std::sqrt(var + eps));
+        running_mean(c) = T((1 - momentum) * running_mean(c) + momentum * mu);
+        running_var(c) = T((1 - momentum) * running_var(c) + momentum * var * N / (N - 1));
+      } else {
+        mean = running_mean(c);
+        inv = T(1) / std::sqrt(running_var(c) + T(eps));
+      }
+      cache.inv_std(c) = inv;
+      const T a = weight.value(c) * inv, shift = bias.value(c) - mean * a;
+      for (Index b = 0; b < B; ++b) {
+        const T* p = x.data() + (b * C + c) * HW;
+        T* xh = cache.xhat.data() + (b * C + c) * HW;
+        T* q = y.data() + (b * C + c) * HW;
+        for (Index i = 0; i < HW; ++i) {
+          xh[i] = (p[i] - mean) * inv;
+          q[i] = p[i] * a + shift;
+        }
+      }
+    });
+    if (training) ++num_batches_tracked;
+  }
+
+  // dy [B,C,H,W]; accumulates into γ/β gradients and (if dx) dx.
+  void backward(const Tensor4<T>& dy, Tensor4<T>* dx, const BatchNormCache<T>& cache) {
+    check_shape(dy, dims_of(cache.xhat), "BatchNorm2d backward: dy");
+    if (dx) check_shape(*dx, dims_of(cache.xhat), "BatchNorm2d backward: dx");
+    const Index B = dy.dimension(0), C = dy.dimension(1), HW = dy.dimension(2) * dy.dimension(3);
+    const Index N = B * HW;
+    parallel_for(C, [&](int64_t c) {
+      double sum_dy = 0, sum_dy_xhat = 0;
+      for (Index b = 0; b < B; ++b) {
+        const T* g = dy.data() + (b * C + c) * HW;
+        const T* xh = cache.xhat.data() + (b * C + c) * HW;
+        for (Index i = 0; i < HW; ++i) {
+          sum_dy += g[i];
+          sum_dy_xhat += g[i] * xh[i];
+        }
+      }
+      weight.grad(c) += T(sum_dy_xhat);
+      bias.grad(c) += T(sum_dy);
+      if (!dx) return;
+      const T gamma = weight.value(c), inv = cache.inv_std(c);
+      if (cache.training) {
+        const T scale = gamma * inv / T(N);
+        const T mdy = T(sum_dy), mdyx = T(sum_dy_xhat);
+        for (Index b = 0; b < B; ++b) {
+          const T* g = dy.data() + (b * C + c) * HW;
+          const T* xh = cache.xhat.data() + (b * C + c) * HW;
+          T* d = dx->data() + (b * C + c) * HW;
+          for (Index i = 0; i < HW; ++i) d[i] += scale * (T(N) * g[i] - mdy - xh[i] * mdyx);
+        }
+      } else {
+        const T a = gamma * inv;
+        for (Index b = 0; b < B; ++b) {
+          const T* g = dy.data() + (b * C + c) * HW;
+          T* d = dx->data() + (b * C + c) * HW;
+          for (Index i = 0; i < HW; ++i) d[i] += a * g[i];
+        }
+      }
+    });
+  }
+};
+
+}  // namespace nn
+}  // namespace coprou

@@ -1,0 +1,122 @@
+// Parameters and the visitor. Every layer owns its values and gradients and exposes
+// `visit(prefix, fn)`, calling fn(ParamRef<T>&) once per tensor with its PyTorch state_dict name.
+// One mechanism serves the optimiser (kind == parameter), weight files (every kind) and zeroing.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "coprou/core/tensor.hpp"
+
+namespace coprou {
+namespace nn {
+
+enum class ParamKind {
+  parameter,  ///< trained: value and gradient
+  buffer,     ///< floating-point state without gradient (BatchNorm running statistics)
+  counter     ///< int64 state (BatchNorm num_batches_tracked)
+};
+
+/// A view of one named tensor owned by a layer.
+template <typename T>
+struct ParamRef {
+  std::string name;
+  ParamKind kind = ParamKind::parameter;
+  std::vector<int64_t> shape;
+  int64_t size = 0;
+  T* value = nullptr;        ///< parameter / buffer values (size entries)
+  T* grad = nullptr;         ///< parameter gradient (size entries), null otherwise
+  int64_t* count = nullptr;  ///< counter value (one entry), null otherwise
+};
+
+template <typename T>
+using ParamVisitor = std::function<void(ParamRef<T>&)>;
+
+template <typename X>
+struct same_type {  // a non-deduced context, so R comes from the tensor alone
+  using type = X;
+};
+
+/// ensure_shape / resize_zero (core/tensor.hpp) with the shape given as a braced list:
+/// no allocation when the shape is unchanged.
+template <typename T, int R>
+void ensure_dims(Tensor<T, R>& t, const typename same_type<std::array<Index, R>>::type& dims) {
+  ensure_shape(t, dims);
+}
+template <typename T, int R>
+void zero_dims(Tensor<T, R>& t, const typename same_type<std::array<Index, R>>::type& dims) {
+  resize_zero(t, dims);
+}
+
+/// A trainable tensor and its gradient, same shape.
+template <typename T, int Rank>
+struct Param {
+  Tensor<T, Rank> value;
+  Tensor<T, Rank> grad;
+  void resize(const std::array<Index, Rank>& dims) {
+    zero_dims(value, dims);
+    zero_dims(grad, dims);
+  }
+  void visit(const std::string& name, const ParamVisitor<T>& fn) {
+    ParamRef<T> r;
+    r.name = name;
+    r.kind = ParamKind::parameter;
+    r.shape = shape_of(value);
+    r.size = value.size();
+    r.value = value.data();
+    r.grad = grad.data();
+    fn(r);
+  }
+};
+
+template <typename T, int Rank>
+void visit_buffer(const std::string& name, Tensor<T, Rank>& t, const ParamVisitor<T>& fn) {
+  ParamRef<T> r;
+  r.name = name;
+  r.kind = ParamKind::buffer;
+  r.shape = shape_of(t);
+  r.size = t.size();
+  r.value = t.data();
+  fn(r);
+}
+
+template <typename T>
+void visit_counter(const std::string& name, int64_t& c, const ParamVisitor<T>& fn) {
+  ParamRef<T> r;
+  r.name = name;
+  r.kind = ParamKind::counter;
+  r.size = 1;  // shape [] : a scalar
+  r.count = &c;
+  fn(r);
+}
+
+/// Sets every parameter gradient of `module` to zero (call at the start of a step).
+template <typename T, typename Module>
+void zero_grad(Module& module) {
+  module.visit("", ParamVisitor<T>([](ParamRef<T>& r) {
+    if (r.grad)
+      for (int64_t i = 0; i < r.size; ++i) r.grad[i] = T(0);
+  }));
+}
+
+/// Number of trainable scalars.
+template <typename T, typename Module>
+int64_t count_parameters(Module& module) {
+  int64_t n = 0;
+  module.visit("", ParamVisitor<T>([&](ParamRef<T>& r) {
+    if (r.kind == ParamKind::parameter) n += r.size;
+  }));
+  return n;
+}
+
+/// Scales a channel count by the width multiplier (at least 1 channel).
+inline Index scaled_channels(Index c, double width) {
+  const Index s = static_cast<Index>(c * width + 0.5);
+  return s < 1 ? 1 : s;
+}
+
+}  // namespace nn
+}  // namespace coprou

@@ -1,0 +1,92 @@
+// PoseNet (SPEC §4, parity/posenet-s3/README.md): ResNet-18 on the stacked pair
+// [I_t ; I_t+1] (6 channels), then the decoder
+//   squeeze = ReLU(net.0₁ₓ₁(layer4)), p0 = ReLU(net.1₃ₓ₃(squeeze)), p1 = ReLU(net.2₃ₓ₃(p0)),
+//   posemap = net.3₁ₓ₁(p1)                                        // [B,6,h,w]
+//   pose = 0.01 · mean_{h,w}(posemap)                             // [B,6] = [tx ty tz rx ry rz]
+// Names: `encoder.encoder.*` (torchvision), `decoder.net.0..3.*`. The width multiplier scales
+// every channel count (1.0 = the released network).
+#pragma once
+
+#include <string>
+
+#include "coprou/nn/resnet.hpp"
+
+namespace coprou {
+namespace nn {
+
+template <typename T>
+struct PoseNetCache {
+  ResNetEncoderCache<T> enc;
+  Conv2dCache<T> c0, c1, c2, c3;
+  Tensor4<T> squeeze, pose0, pose1, posemap;
+  Tensor2<T> pose;  // [B,6]
+  Tensor4<T> d_posemap, d_pose1, d_pose0, d_squeeze, d_layer4;
+  Tensor2<T> d_mean;
+};
+
+template <typename T>
+class PoseNet {
+ public:
+  static constexpr double kPoseScale = 0.01;
+  double width = 1.0;
+  ResNetEncoder<T> encoder;
+  Conv2d<T> squeeze, pose0, pose1, pose2;  // decoder.net.0 … decoder.net.3
+
+  PoseNet() : PoseNet(1.0) {}
+  explicit PoseNet(double width_) : width(width_), encoder(6, width_) {
+    const Index c4 = encoder.num_ch[4], cd = scaled_channels(256, width);
+    squeeze = Conv2d<T>(c4, cd, 1, 1, 0, true);
+    pose0 = Conv2d<T>(cd, cd, 3, 1, 1, true);
+    pose1 = Conv2d<T>(cd, cd, 3, 1, 1, true);
+    pose2 = Conv2d<T>(cd, 6, 1, 1, 0, true);
+  }
+
+  void visit(const std::string& prefix, const ParamVisitor<T>& fn) {
+    encoder.visit(prefix + "encoder.encoder.", fn);
+    squeeze.visit(prefix + "decoder.net.0.", fn);
+    pose0.visit(prefix + "decoder.net.1.", fn);
+    pose1.visit(prefix + "decoder.net.2.", fn);
+    pose2.visit(prefix + "decoder.net.3.", fn);
+  }
+  void set_training(bool on) { encoder.set_training(on); }
+
+  // x [B,6,H,W] (frame t in channels 0-2, frame t+1 in 3-5) → c.pose [B,6]
+  const Tensor2<T>& forward(const Tensor4<T>& x, PoseNetCache<T>& c) {
+    check(x.dimension(1) == 6, "PoseNet: input has ", x.dimension(1), " channels, expected 6");
+    encoder.forward(x, c.enc);
+    squeeze.forward(c.enc.feature(4), c.squeeze, c.c0);
+    relu_inplace(c.squeeze);
+    pose0.forward(c.squeeze, c.pose0, c.c1);
+    relu_inplace(c.pose0);
+    pose1.forward(c.pose0, c.pose1, c.c2);
+    relu_inplace(c.pose1);
+    pose2.forward(c.pose1, c.posemap, c.c3);
+    spatial_mean_forward(c.posemap, c.pose);
+    for (Index i = 0; i < c.pose.size(); ++i) c.pose.data()[i] *= T(kPoseScale);
+    return c.pose;
+  }
+
+  // d_pose [B,6]; accumulates into parameter gradients and (if given) dx [B,6,H,W].
+  void backward(const Tensor4<T>& x, const Tensor2<T>& d_pose, Tensor4<T>* dx, PoseNetCache<T>& c) {
+    check_shape(d_pose, dims_of(c.pose), "PoseNet backward: d_pose");
+    ensure_dims(c.d_mean, dims_of(d_pose));
+    for (Index i = 0; i < d_pose.size(); ++i) c.d_mean.data()[i] = d_pose.data()[i] * T(kPoseScale);
+    zero_dims(c.d_posemap, dims_of(c.posemap));
+    spatial_mean_backward(c.d_mean, c.d_posemap);
+    zero_dims(c.d_pose1, dims_of(c.pose1));
+    pose2.backward(c.pose1, c.d_posemap, &c.d_pose1, c.c3);
+    relu_mask_inplace(c.pose1, c.d_pose1);
+    zero_dims(c.d_pose0, dims_of(c.pose0));
+    pose1.backward(c.pose0, c.d_pose1, &c.d_pose0, c.c2);
+    relu_mask_inplace(c.pose0, c.d_pose0);
+    zero_dims(c.d_squeeze, dims_of(c.squeeze));
+    pose0.backward(c.squeeze, c.d_pose0, &c.d_squeeze, c.c1);
+    relu_mask_inplace(c.squeeze, c.d_squeeze);
+    zero_dims(c.d_layer4, dims_of(c.enc.feature(4)));
+    squeeze.backward(c.enc.feature(4), c.d_squeeze, &c.d_layer4, c.c0);
+    encoder.backward(x, {nullptr, nullptr, nullptr, nullptr, &c.d_layer4}, dx, c.enc);
+  }
+};
+
+}  // namespace nn
+}  // namespace coprou

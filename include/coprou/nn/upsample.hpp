@@ -1,0 +1,152 @@
+// Upsampling and channel concatenation.
+//   nearest ×s:  y[b,c,i,j] = x[b,c,⌊i/s⌋,⌊j/s⌋]          dx[⌊i/s⌋,⌊j/s⌋] += dy[i,j]
+//   bilinear to Ho×Wo (PyTorch's F.interpolate):
+//     align_corners = false: src = max(0, (dst + ½)·(in/out) − ½)
+//     align_corners = true:  src = dst·(in − 1)/(out − 1)
+//     i0 = ⌊src⌋, i1 = min(i0 + 1, in − 1), λ = src − i0,  y = Σ of the 4 corner weights · x
+//     backward scatters dy with the same weights.
+//   concat:      y = [a; b] along channels, backward splits dy.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "coprou/core/error.hpp"
+#include "coprou/core/parallel.hpp"
+#include "coprou/core/tensor.hpp"
+
+namespace coprou {
+namespace nn {
+
+// x [B,C,H,W] → y [B,C,s·H,s·W]
+template <typename T>
+void upsample_nearest_forward(const Tensor4<T>& x, Tensor4<T>& y, Index scale = 2) {
+  const Index B = x.dimension(0), C = x.dimension(1), H = x.dimension(2), W = x.dimension(3);
+  const Index Ho = H * scale, Wo = W * scale;
+  ensure_dims(y, {B, C, Ho, Wo});
+  parallel_for(B * C, [&](int64_t bc) {
+    const T* p = x.data() + bc * H * W;
+    T* q = y.data() + bc * Ho * Wo;
+    for (Index i = 0; i < Ho; ++i)
+      for (Index j = 0; j < Wo; ++j) q[i * Wo + j] = p[(i / scale) * W + j / scale];
+  });
+}
+
+template <typename T>
+void upsample_nearest_backward(const Tensor4<T>& dy, Tensor4<T>& dx, Index scale = 2) {
+  const Index H = dx.dimension(2), W = dx.dimension(3), Ho = H * scale, Wo = W * scale;
+  check_shape(dy, {dx.dimension(0), dx.dimension(1), Ho, Wo}, "upsample_nearest_backward: dy");
+  parallel_for(dx.dimension(0) * dx.dimension(1), [&](int64_t bc) {
+    const T* g = dy.data() + bc * Ho * Wo;
+    T* d = dx.data() + bc * H * W;
+    for (Index i = 0; i < Ho; ++i)
+      for (Index j = 0; j < Wo; ++j) d[(i / scale) * W + j / scale] += g[i * Wo + j];
+  });
+}
+
+namespace detail {
+struct LerpTap {
+  Index i0, i1;
+  double w1;  // weight of i1; i0 gets 1 − w1
+};
+inline std::vector<LerpTap> lerp_taps(Index in, Index out, bool align_corners) {
+  std::vector<LerpTap> taps(static_cast<size_t>(out));
+  for (Index d = 0; d < out; ++d) {
+    double src;
+    if (align_corners)
+      src = out > 1 ? d * double(in - 1) / double(out - 1) : 0.0;
+    else
+      src = std::max(0.0, (d + 0.5) * double(in) / double(out) - 0.5);
+    Index i0 = std::min<Index>(static_cast<Index>(std::floor(src)), in - 1);
+    taps[d] = {i0, std::min<Index>(i0 + 1, in - 1), src - i0};
+  }
+  return taps;
+}
+}  // namespace detail
+
+// x [B,C,H,W] → y [B,C,Ho,Wo]
+template <typename T>
+void upsample_bilinear_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Index Wo,
+                               bool align_corners = false) {
+  const Index B = x.dimension(0), C = x.dimension(1), H = x.dimension(2), W = x.dimension(3);
+  check(Ho > 0 && Wo > 0, "upsample_bilinear: empty output size");
+  ensure_dims(y, {B, C, Ho, Wo});
+  const auto ty = detail::lerp_taps(H, Ho, align_corners), tx = detail::lerp_taps(W, Wo, align_corners);
+  parallel_for(B * C, [&](int64_t bc) {
+    const T* p = x.data() + bc * H * W;
+    T* q = y.data() + bc * Ho * Wo;
+    for (Index i = 0; i < Ho; ++i) {
+      const T wy = T(ty[i].w1);
+      const T* r0 = p + ty[i].i0 * W;
+      const T* r1 = p + ty[i].i1 * W;
+      for (Index j = 0; j < Wo; ++j) {
+        const T wx = T(tx[j].w1);
+        const T top = (T(1) - wx) * r0[tx[j].i0] + wx * r0[tx[j].i1];
+        const T bot = (T(1) - wx) * r1[tx[j].i0] + wx * r1[tx[j].i1];
+        q[i * Wo + j] = (T(1) - wy) * top + wy * bot;
+      }
+    }
+  });
+}
+
+template <typename T>
+void upsample_bilinear_backward(const Tensor4<T>& dy, Tensor4<T>& dx, bool align_corners = false) {
+  const Index H = dx.dimension(2), W = dx.dimension(3), Ho = dy.dimension(2), Wo = dy.dimension(3);
+  check(dy.dimension(0) == dx.dimension(0) && dy.dimension(1) == dx.dimension(1),
+        "upsample_bilinear_backward: batch/channel mismatch");
+  const auto ty = detail::lerp_taps(H, Ho, align_corners), tx = detail::lerp_taps(W, Wo, align_corners);
+  parallel_for(dx.dimension(0) * dx.dimension(1), [&](int64_t bc) {
+    const T* g = dy.data() + bc * Ho * Wo;
+    T* d = dx.data() + bc * H * W;
+    for (Index i = 0; i < Ho; ++i) {
+      const T wy = T(ty[i].w1);
+      T* r0 = d + ty[i].i0 * W;
+      T* r1 = d + ty[i].i1 * W;
+      for (Index j = 0; j < Wo; ++j) {
+        const T wx = T(tx[j].w1), v = g[i * Wo + j];
+        r0[tx[j].i0] += (T(1) - wy) * (T(1) - wx) * v;
+        r0[tx[j].i1] += (T(1) - wy) * wx * v;
+        r1[tx[j].i0] += wy * (T(1) - wx) * v;
+        r1[tx[j].i1] += wy * wx * v;
+      }
+    }
+  });
+}
+
+// a [B,Ca,H,W], b [B,Cb,H,W] → y [B,Ca+Cb,H,W]
+template <typename T>
+void concat_channels_forward(const Tensor4<T>& a, const Tensor4<T>& b, Tensor4<T>& y) {
+  const Index B = a.dimension(0), Ca = a.dimension(1), Cb = b.dimension(1);
+  const Index HW = a.dimension(2) * a.dimension(3);
+  check(b.dimension(0) == B && b.dimension(2) == a.dimension(2) && b.dimension(3) == a.dimension(3),
+        "concat_channels: shapes ", shape_string(shape_of(a)), " and ", shape_string(shape_of(b)),
+        " differ outside the channel axis");
+  ensure_dims(y, {B, Ca + Cb, a.dimension(2), a.dimension(3)});
+  for (Index n = 0; n < B; ++n) {
+    std::copy(a.data() + n * Ca * HW, a.data() + (n + 1) * Ca * HW, y.data() + n * (Ca + Cb) * HW);
+    std::copy(b.data() + n * Cb * HW, b.data() + (n + 1) * Cb * HW, y.data() + (n * (Ca + Cb) + Ca) * HW);
+  }
+}
+
+/// Accumulates the two channel blocks of dy into da and (if given) db.
+template <typename T>
+void concat_channels_backward(const Tensor4<T>& dy, Tensor4<T>* da, Tensor4<T>* db, Index Ca) {
+  const Index B = dy.dimension(0), C = dy.dimension(1), HW = dy.dimension(2) * dy.dimension(3);
+  const Index Cb = C - Ca;
+  for (Index n = 0; n < B; ++n) {
+    if (da) {
+      const T* g = dy.data() + n * C * HW;
+      T* d = da->data() + n * Ca * HW;
+      for (Index i = 0; i < Ca * HW; ++i) d[i] += g[i];
+    }
+    if (db) {
+      const T* g = dy.data() + (n * C + Ca) * HW;
+      T* d = db->data() + n * Cb * HW;
+      for (Index i = 0; i < Cb * HW; ++i) d[i] += g[i];
+    }
+  }
+}
+
+}  // namespace nn
+}  // namespace coprou
