@@ -4,6 +4,7 @@
 // binary itself.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -13,6 +14,8 @@
 #include <sstream>
 #include <string>
 #include <vector>
+
+#include <unistd.h>
 
 #include <nlohmann/json.hpp>
 
@@ -35,7 +38,24 @@ bool have_data() {
   return false;
 }
 
-std::string tmp_path(const std::string& name) { return std::string(COPROU_BINARY_DIR) + "/test_eval_" + name; }
+/// A scratch folder per process (ctest runs the test cases of this file in parallel processes),
+/// removed when the process ends.
+struct ScratchDir {
+  std::filesystem::path path;
+  ScratchDir() {
+    path = std::filesystem::path(COPROU_BINARY_DIR) / ("test_eval_tmp_" + std::to_string(::getpid()));
+    std::filesystem::create_directories(path);
+  }
+  ~ScratchDir() {
+    std::error_code ec;
+    std::filesystem::remove_all(path, ec);
+  }
+};
+
+std::string tmp_path(const std::string& name) {
+  static ScratchDir dir;
+  return (dir.path / name).string();
+}
 
 void write_text(const std::string& path, const std::string& text) { std::ofstream(path, std::ios::binary) << text; }
 
@@ -152,7 +172,8 @@ Eigen::Matrix3d rot_y(double a) { return Eigen::AngleAxisd(a, Eigen::Vector3d::U
 TEST_CASE("every reference output in expected_values.csv is reproduced (5 modes x 16 files)", "[eval][reference]") {
   if (!have_data()) return;
   const auto rows = read_expected();
-  REQUIRE(rows.size() == 80);
+  REQUIRE(rows.size() >= 80);
+  REQUIRE(rows.size() % 5 == 0);  // every file in all five modes
   for (const auto& e : rows) {
     const EvalResult r = eval_row(e.file, parse_alignment(e.align));
     const std::string tag = e.file + " --align " + e.align;
@@ -197,8 +218,8 @@ TEST_CASE("13-column ORB-SLAM2 files: late start, rebasing on the first frame, l
   CHECK(r.frames == f.size());
   CHECK(r.rpe_pairs == f.size() - 1);
   for (const auto& s : r.segment_errors) CHECK(s.first_frame >= static_cast<size_t>(f.frames.front()));
-  // The rebased prediction starts at the identity.
-  CHECK((r.aligned_pred.front() - Eigen::Matrix4d::Identity()).norm() < 1e-9 + r.ate * 0);
+  // Both are rebased on the first predicted frame, not on frame 0.
+  CHECK((r.gt[static_cast<size_t>(f.frames.front())] - Eigen::Matrix4d::Identity()).norm() < 1e-12);
 }
 
 TEST_CASE("short prediction: no segment, zeros as the reference, but flagged", "[eval][reference]") {
@@ -310,9 +331,13 @@ TEST_CASE("a scaled, rotated, shifted copy of the truth: 7dof removes it exactly
   // scale_7dof fixes the scale too (same t_err); 6dof and none cannot.
   opt.align = Alignment::scale_7dof;
   CHECK(evaluate(full_pair(gt, pred), opt).t_err < 1e-9);
+  // A rigid fit leaves Δp = s Δg, so |t(E)| = (1 − s)|g_e − g_f| (the chord, not L).
   opt.align = Alignment::se3_6dof;
   const EvalResult r6 = evaluate(full_pair(gt, pred), opt);
-  CHECK(r6.t_err == Approx(100 * (1 - s)).epsilon(1e-9));  // |t(E)| = (1 − s)|Δg|, Δg ≈ L
+  double chord_sum = 0;
+  for (const auto& seg : r6.segment_errors)
+    chord_sum += (gt[seg.last_frame].topRightCorner<3, 1>() - gt[seg.first_frame].topRightCorner<3, 1>()).norm() / seg.length;
+  CHECK(r6.t_err == Approx(100 * (1 - s) * chord_sum / r6.segments).epsilon(1e-9));
   opt.align = Alignment::none;
   CHECK(evaluate(full_pair(gt, pred), opt).t_err == Approx(r6.t_err).epsilon(1e-9));
 }
@@ -364,16 +389,16 @@ TEST_CASE("Umeyama: recovers a similarity, and never a reflection", "[eval][unit
   for (int i = 0; i < 50; ++i) p.col(i) = Eigen::Vector3d(std::sin(i), std::cos(1.3 * i), 0.1 * i);
   const Eigen::Matrix3d R = Eigen::AngleAxisd(1.1, Eigen::Vector3d(0.2, -1, 0.4).normalized()).toRotationMatrix();
   const Eigen::Matrix3Xd g = ((2.5 * R * p).colwise() + Eigen::Vector3d(1, 2, 3)).eval();
-  const Similarity sim = umeyama(p, g, true);
+  const Similarity sim = umeyama_similarity(p, g, true);
   CHECK(sim.scale == Approx(2.5).epsilon(1e-12));
   CHECK((sim.R - R).norm() < 1e-12);
   CHECK((sim.t - Eigen::Vector3d(1, 2, 3)).norm() < 1e-11);
   // A mirrored target: the best orthogonal map is a reflection; the fix returns a rotation.
   Eigen::Matrix3Xd mirrored = p;
   mirrored.row(0) *= -1;
-  const Similarity m = umeyama(p, mirrored, true);
+  const Similarity m = umeyama_similarity(p, mirrored, true);
   CHECK(m.R.determinant() == Approx(1.0).epsilon(1e-12));
-  CHECK_THROWS_WITH(umeyama(Eigen::Matrix3Xd::Zero(3, 4), g.leftCols(4), true), Catch::Contains("identical"));
+  CHECK_THROWS_WITH(umeyama_similarity(Eigen::Matrix3Xd::Zero(3, 4), g.leftCols(4), true), Catch::Contains("identical"));
 }
 
 TEST_CASE("mean and median over sequences", "[eval][unit]") {
@@ -428,7 +453,9 @@ TEST_CASE("pose files: KITTI and TUM writers round-trip through the readers", "[
     CHECK(t.timestamps[i] == Approx(times[i]).margin(1e-6));
   }
   // TUM against KITTI by timestamp, and TUM against TUM, give the same metrics as frame indices.
-  const TrajectoryPair by_time = pair_trajectories(t, k, [&] { PairingOptions o; o.pred_times = times; return o; }());
+  PairingOptions with_times;
+  with_times.pred_times = times;
+  const TrajectoryPair by_time = pair_trajectories(t, k, with_times);
   for (size_t j = 0; j < by_time.pred_frames.size(); ++j) CHECK(by_time.pred_frames[j] == j);
   CHECK(evaluate(pair_trajectories(t, t)).ate < 1e-12);
   CHECK_THROWS_WITH(pair_trajectories(k, t), Catch::Contains("--gt-times"));

@@ -19,6 +19,7 @@
 #include <vector>
 
 #include <Eigen/Core>
+#include <Eigen/LU>
 #include <Eigen/SVD>
 
 #include "coprou/core/error.hpp"
@@ -55,11 +56,12 @@ struct Similarity {
   Eigen::Vector3d t = Eigen::Vector3d::Zero();
 };
 
-/// Umeyama's least-squares similarity from `src` (p) onto `dst` (g), both 3×n. With
-/// `with_scale` false the scale is fixed to 1 (a rigid fit).
-inline Similarity umeyama(const Eigen::Matrix3Xd& src, const Eigen::Matrix3Xd& dst, bool with_scale) {
-  check(src.cols() == dst.cols(), "umeyama: ", src.cols(), " source points but ", dst.cols(), " targets");
-  check(src.cols() >= 1, "umeyama: no points to align");
+/// Umeyama's least-squares similarity from `src` (p) onto `dst` (g), both 3×n. With `with_scale`
+/// false the scale is fixed to 1 (a rigid fit). (Named apart from Eigen::umeyama, which
+/// argument-dependent lookup would otherwise pick for Eigen expression arguments.)
+inline Similarity umeyama_similarity(const Eigen::Matrix3Xd& src, const Eigen::Matrix3Xd& dst, bool with_scale) {
+  check(src.cols() == dst.cols(), "umeyama_similarity: ", src.cols(), " source points but ", dst.cols(), " targets");
+  check(src.cols() >= 1, "umeyama_similarity: no points to align");
   const double n = static_cast<double>(src.cols());
   const Eigen::Vector3d mu_p = src.rowwise().mean(), mu_g = dst.rowwise().mean();
   const Eigen::Matrix3Xd pc = src.colwise() - mu_p, gc = dst.colwise() - mu_g;
@@ -74,7 +76,7 @@ inline Similarity umeyama(const Eigen::Matrix3Xd& src, const Eigen::Matrix3Xd& d
   sim.R = U * S.asDiagonal() * V.transpose();
   if (with_scale) {
     // A prediction that does not move at all (σ² = 0) has no scale to recover.
-    check(sigma2 > 0, "umeyama: the predicted positions are all identical, no scale can be fitted");
+    check(sigma2 > 0, "alignment: the predicted positions are all identical, no scale can be fitted");
     sim.scale = svd.singularValues().dot(S) / sigma2;
   }
   sim.t = mu_g - sim.scale * sim.R * mu_p;
@@ -105,7 +107,7 @@ inline Similarity align_trajectory(std::vector<Eigen::Matrix4d>& pred, const std
     p.col(k) = pred[k].topRightCorner<3, 1>();
     g.col(k) = gt[k].topRightCorner<3, 1>();
   }
-  sim = umeyama(p, g, mode != Alignment::se3_6dof);
+  sim = umeyama_similarity(p, g, mode != Alignment::se3_6dof);
   // The reference order: scale the translation first, then left-multiply by [R t; 0 1].
   for (auto& P : pred) P.topRightCorner<3, 1>() *= sim.scale;
   if (mode == Alignment::scale_7dof) {
