@@ -61,6 +61,7 @@ inline void build_route(World& w, Rng& rng, double needed_length) {
       }
     }
     w.junction_s.push_back(best_s);
+    w.junction_pos.push_back(j);
   }
 }
 
@@ -311,9 +312,10 @@ inline void build_traffic(World& w, Rng& rng) {
   // crossing traffic: at each junction the camera reaches, cars that cross its path ahead of it
   const int per_junction = std::max(1, p.moving_objects / 4);
   const double s_first = w.cameras.front().s, s_last = w.cameras.back().s;
-  for (double sj : w.junction_s) {
+  for (size_t jn = 0; jn < w.junction_s.size(); ++jn) {
+    const double sj = w.junction_s[jn];
     if (sj < s_first + 10 || sj > s_last + 40) continue;
-    const Vec2d centre = w.route.point(sj);
+    const Vec2d centre = w.junction_pos[jn];
     // the cross street is perpendicular to the route where it enters the junction
     const Vec2d in_dir = w.route.tangent(sj - 25);
     for (int k = 0; k < per_junction; ++k) {

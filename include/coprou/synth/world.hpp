@@ -47,6 +47,11 @@ constexpr double kKerbHeight = 0.15;
 enum class Material : uint8_t { sky, ground, sidewalk, kerb, facade, roof, pole, bark, foliage, car_body, car_cabin, tyre, barrier };
 enum class PrimType : uint8_t { box, yaw_box, cylinder, sphere };
 
+struct CarShape {
+  double length = 4.3, width = 1.8, body_height = 0.8, cabin_height = 0.55, cabin_length = 2.3, cabin_shift = -0.2;
+  bool van = false;
+};
+
 /// One renderable solid. `box` uses lo/hi; `yaw_box` the YawBox; `cylinder` cx, cz, radius,
 /// y_top, y_bottom; `sphere` centre, radius. `lo`/`hi` always hold a world bounding box.
 struct Prim {
@@ -58,12 +63,10 @@ struct Prim {
   YawBox box;
   double cx = 0, cz = 0, radius = 0, y_top = 0, y_bottom = 0;
   Vec3d centre = Vec3d::Zero();
+  CarShape car;          ///< car parts: the car's shape, and where this part sits along it
+  double car_along = 0;
 };
 
-struct CarShape {
-  double length = 4.3, width = 1.8, body_height = 0.8, cabin_height = 0.55, cabin_length = 2.3, cabin_shift = -0.2;
-  bool van = false;
-};
 
 /// A moving car: on the route (lane offset, direction ±1, speed, phase in the wrap window) or
 /// crossing a junction on a straight line.
@@ -109,6 +112,8 @@ inline void car_prims(const CarShape& s, const CarPlacement& pl, uint32_t id, bo
     p.box.half = Vec3d(half_w, 0.5 * (up_hi - up_lo), half_l);
     p.box.cos_yaw = c;
     p.box.sin_yaw = sn;
+    p.car = s;
+    p.car_along = along;
     const double r = std::sqrt(half_w * half_w + half_l * half_l);
     p.lo = Vec3d(p.box.c.x() - r, -up_hi, p.box.c.z() - r);
     p.hi = Vec3d(p.box.c.x() + r, -up_lo, p.box.c.z() + r);
@@ -148,7 +153,8 @@ struct World {
   double road_half_width = 9;     ///< lanes + parking strip, to the kerb
   double camera_lane = 1.75;      ///< camera offset right of the route centreline
   Path route{{Vec2d(0, 0), Vec2d(0, 1)}, {0, 0}};
-  std::vector<double> junction_s; ///< arc lengths of the junction centres along the route
+  std::vector<double> junction_s; ///< arc lengths of the route points nearest the junctions
+  std::vector<Vec2d> junction_pos; ///< the junction centres (grid nodes)
   std::vector<CameraPose> cameras;
   std::vector<double> exposure;   ///< per-frame global gain (1 without --lighting)
   std::vector<Prim> statics;
