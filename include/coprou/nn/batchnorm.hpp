@@ -67,7 +67,7 @@ class BatchNorm2d {
     cache.training = training;
     const Index N = B * HW;
     if (training) check(N > 1, "BatchNorm2d: training needs more than one value per channel");
-    parallel_for(C, [&](int64_t c) {
+    parallel_items(C, x.size(), [&](int64_t c) {
       T mean, inv;
       if (training) {
         // Two passes in double: the mean, then the centred second moment.
@@ -106,13 +106,18 @@ class BatchNorm2d {
     if (training) ++num_batches_tracked;
   }
 
+  /// The common layer signature (x is not needed: x̂ is in the cache).
+  void backward(const Tensor4<T>& /*x*/, const Tensor4<T>& dy, Tensor4<T>* dx, const BatchNormCache<T>& cache) {
+    backward(dy, dx, cache);
+  }
+
   // dy [B,C,H,W]; accumulates into γ/β gradients and (if dx) dx.
   void backward(const Tensor4<T>& dy, Tensor4<T>* dx, const BatchNormCache<T>& cache) {
-    check_shape(dy, dims_of(cache.xhat), "BatchNorm2d backward: dy");
-    if (dx) check_shape(*dx, dims_of(cache.xhat), "BatchNorm2d backward: dx");
+    check_dims(dy, dims_of(cache.xhat), "BatchNorm2d backward: dy");
+    if (dx) check_dims(*dx, dims_of(cache.xhat), "BatchNorm2d backward: dx");
     const Index B = dy.dimension(0), C = dy.dimension(1), HW = dy.dimension(2) * dy.dimension(3);
     const Index N = B * HW;
-    parallel_for(C, [&](int64_t c) {
+    parallel_items(C, dy.size(), [&](int64_t c) {
       double sum_dy = 0, sum_dy_xhat = 0;
       for (Index b = 0; b < B; ++b) {
         const T* g = dy.data() + (b * C + c) * HW;

@@ -92,8 +92,8 @@ class Conv2d {
   void backward(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, Conv2dCache<T>& cache) {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3);
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
-    check_shape(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
-    if (dx) check_shape(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
+    check_dims(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
+    if (dx) check_dims(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     MatMap<T> dWm(weight.grad.data(), out_channels, K);
     for (Index b = 0; b < B; ++b) {
@@ -140,7 +140,7 @@ class Conv2d {
     const Index H = x.dimension(2), W = x.dimension(3), Ho = out_size(H), Wo = out_size(W);
     const Index k = kernel;
     cols.resize(in_channels * k * k, Ho * Wo);
-    parallel_for(in_channels, [&](int64_t c) {
+    parallel_items(in_channels, cols.size(), [&](int64_t c) {
       const T* plane = x.data() + (b * in_channels + c) * H * W;
       for (Index ki = 0; ki < k; ++ki)
         for (Index kj = 0; kj < k; ++kj) {
@@ -176,7 +176,7 @@ class Conv2d {
   void col2im_add(const RowMatrix<T>& dcols, Index b, Tensor4<T>& dx) const {
     const Index H = dx.dimension(2), W = dx.dimension(3), Ho = out_size(H), Wo = out_size(W);
     const Index k = kernel;
-    parallel_for(in_channels, [&](int64_t c) {  // each channel writes only its own plane
+    parallel_items(in_channels, dcols.size(), [&](int64_t c) {  // each channel writes only its own plane
       T* plane = dx.data() + (b * in_channels + c) * H * W;
       for (Index ki = 0; ki < k; ++ki)
         for (Index kj = 0; kj < k; ++kj) {

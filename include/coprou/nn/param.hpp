@@ -7,8 +7,10 @@
 #include <cstdint>
 #include <functional>
 #include <string>
+#include <utility>
 #include <vector>
 
+#include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
 
 namespace coprou {
@@ -49,6 +51,15 @@ void ensure_dims(Tensor<T, R>& t, const typename same_type<std::array<Index, R>>
 template <typename T, int R>
 void zero_dims(Tensor<T, R>& t, const typename same_type<std::array<Index, R>>::type& dims) {
   resize_zero(t, dims);
+}
+
+template <typename T, int R>
+void check_dims(const Tensor<T, R>& t, const typename same_type<std::array<Index, R>>::type& dims,
+                const std::string& name) {
+  // (core's check_shape cannot deduce its rank from a std::array argument: int vs size_t)
+  for (int i = 0; i < R; ++i)
+    if (dims[i] >= 0 && t.dimension(i) != dims[i])
+      fail(name, ": expected shape ", shape_string(dims), ", got ", shape_string(shape_of(t)));
 }
 
 /// A trainable tensor and its gradient, same shape.
@@ -110,6 +121,17 @@ int64_t count_parameters(Module& module) {
     if (r.kind == ParamKind::parameter) n += r.size;
   }));
   return n;
+}
+
+/// parallel_for over n independent items that together touch about `work` values: small jobs
+/// run on the calling thread (a thread team costs more than it saves there).
+template <typename Fn>
+void parallel_items(int64_t n, int64_t work, Fn&& fn) {
+  if (work < (int64_t(1) << 15)) {
+    for (int64_t i = 0; i < n; ++i) fn(i);
+    return;
+  }
+  parallel_for(n, std::forward<Fn>(fn));
 }
 
 /// Scales a channel count by the width multiplier (at least 1 channel).

@@ -11,6 +11,7 @@
 #include "coprou/core/error.hpp"
 #include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
+#include "coprou/nn/param.hpp"
 
 namespace coprou {
 namespace nn {
@@ -35,7 +36,7 @@ struct MaxPool2d {
     ensure_dims(y, {B, C, Ho, Wo});
     cache.argmax.resize(B, C, Ho, Wo);  // no reallocation when the size is unchanged
     cache.input_dims = dims_of(x);
-    parallel_for(B * C, [&](int64_t bc) {
+    parallel_items(B * C, 9 * y.size(), [&](int64_t bc) {
       const T* plane = x.data() + bc * H * W;
       T* out = y.data() + bc * Ho * Wo;
       int32_t* arg = cache.argmax.data() + bc * Ho * Wo;
@@ -65,11 +66,11 @@ struct MaxPool2d {
   // dy [B,C,Ho,Wo]; accumulates into dx [B,C,H,W].
   template <typename T>
   void backward(const Tensor4<T>& dy, Tensor4<T>& dx, const MaxPoolCache<T>& cache) const {
-    check_shape(dx, cache.input_dims, "MaxPool2d backward: dx");
-    check_shape(dy, dims_of(cache.argmax), "MaxPool2d backward: dy");
+    check_dims(dx, cache.input_dims, "MaxPool2d backward: dx");
+    check_dims(dy, dims_of(cache.argmax), "MaxPool2d backward: dy");
     const Index BC = dy.dimension(0) * dy.dimension(1), P = dy.dimension(2) * dy.dimension(3);
     const Index HW = cache.input_dims[2] * cache.input_dims[3];
-    parallel_for(BC, [&](int64_t bc) {  // windows overlap only within one plane
+    parallel_items(BC, dy.size(), [&](int64_t bc) {  // windows overlap only within one plane
       const T* g = dy.data() + bc * P;
       const int32_t* arg = cache.argmax.data() + bc * P;
       T* d = dx.data() + bc * HW;
@@ -95,7 +96,7 @@ void spatial_mean_forward(const Tensor4<T>& x, Tensor2<T>& y) {
 template <typename T>
 void spatial_mean_backward(const Tensor2<T>& dy, Tensor4<T>& dx) {
   const Index B = dx.dimension(0), C = dx.dimension(1), HW = dx.dimension(2) * dx.dimension(3);
-  check_shape(dy, {B, C}, "spatial_mean_backward: dy");
+  check_dims(dy, {B, C}, "spatial_mean_backward: dy");
   for (Index bc = 0; bc < B * C; ++bc) {
     const T g = dy.data()[bc] / T(HW);
     T* d = dx.data() + bc * HW;

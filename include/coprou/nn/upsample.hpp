@@ -15,6 +15,7 @@
 #include "coprou/core/error.hpp"
 #include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
+#include "coprou/nn/param.hpp"
 
 namespace coprou {
 namespace nn {
@@ -25,7 +26,7 @@ void upsample_nearest_forward(const Tensor4<T>& x, Tensor4<T>& y, Index scale = 
   const Index B = x.dimension(0), C = x.dimension(1), H = x.dimension(2), W = x.dimension(3);
   const Index Ho = H * scale, Wo = W * scale;
   ensure_dims(y, {B, C, Ho, Wo});
-  parallel_for(B * C, [&](int64_t bc) {
+  parallel_items(B * C, y.size(), [&](int64_t bc) {
     const T* p = x.data() + bc * H * W;
     T* q = y.data() + bc * Ho * Wo;
     for (Index i = 0; i < Ho; ++i)
@@ -36,8 +37,8 @@ void upsample_nearest_forward(const Tensor4<T>& x, Tensor4<T>& y, Index scale = 
 template <typename T>
 void upsample_nearest_backward(const Tensor4<T>& dy, Tensor4<T>& dx, Index scale = 2) {
   const Index H = dx.dimension(2), W = dx.dimension(3), Ho = H * scale, Wo = W * scale;
-  check_shape(dy, {dx.dimension(0), dx.dimension(1), Ho, Wo}, "upsample_nearest_backward: dy");
-  parallel_for(dx.dimension(0) * dx.dimension(1), [&](int64_t bc) {
+  check_dims(dy, {dx.dimension(0), dx.dimension(1), Ho, Wo}, "upsample_nearest_backward: dy");
+  parallel_items(dx.dimension(0) * dx.dimension(1), dy.size(), [&](int64_t bc) {
     const T* g = dy.data() + bc * Ho * Wo;
     T* d = dx.data() + bc * H * W;
     for (Index i = 0; i < Ho; ++i)
@@ -73,7 +74,7 @@ void upsample_bilinear_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Ind
   check(Ho > 0 && Wo > 0, "upsample_bilinear: empty output size");
   ensure_dims(y, {B, C, Ho, Wo});
   const auto ty = detail::lerp_taps(H, Ho, align_corners), tx = detail::lerp_taps(W, Wo, align_corners);
-  parallel_for(B * C, [&](int64_t bc) {
+  parallel_items(B * C, y.size(), [&](int64_t bc) {
     const T* p = x.data() + bc * H * W;
     T* q = y.data() + bc * Ho * Wo;
     for (Index i = 0; i < Ho; ++i) {
@@ -96,7 +97,7 @@ void upsample_bilinear_backward(const Tensor4<T>& dy, Tensor4<T>& dx, bool align
   check(dy.dimension(0) == dx.dimension(0) && dy.dimension(1) == dx.dimension(1),
         "upsample_bilinear_backward: batch/channel mismatch");
   const auto ty = detail::lerp_taps(H, Ho, align_corners), tx = detail::lerp_taps(W, Wo, align_corners);
-  parallel_for(dx.dimension(0) * dx.dimension(1), [&](int64_t bc) {
+  parallel_items(dx.dimension(0) * dx.dimension(1), dy.size(), [&](int64_t bc) {
     const T* g = dy.data() + bc * Ho * Wo;
     T* d = dx.data() + bc * H * W;
     for (Index i = 0; i < Ho; ++i) {
@@ -131,7 +132,8 @@ void concat_channels_forward(const Tensor4<T>& a, const Tensor4<T>& b, Tensor4<T
 
 /// Accumulates the two channel blocks of dy into da and (if given) db.
 template <typename T>
-void concat_channels_backward(const Tensor4<T>& dy, Tensor4<T>* da, Tensor4<T>* db, Index Ca) {
+void concat_channels_backward(const Tensor4<T>& dy, typename same_type<Tensor4<T>*>::type da,
+                              typename same_type<Tensor4<T>*>::type db, Index Ca) {
   const Index B = dy.dimension(0), C = dy.dimension(1), HW = dy.dimension(2) * dy.dimension(3);
   const Index Cb = C - Ca;
   for (Index n = 0; n < B; ++n) {

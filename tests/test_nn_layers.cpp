@@ -1,0 +1,440 @@
+// nn layers: double-precision gradient checks (input and parameter gradients) for every layer,
+// accumulation (+=) semantics, BatchNorm running statistics, and checks that a wrong gradient fails.
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <functional>
+#include <numeric>
+#include <vector>
+
+#include "coprou/core/rng.hpp"
+#include "coprou/nn/activations.hpp"
+#include "coprou/nn/batchnorm.hpp"
+#include "coprou/nn/conv.hpp"
+#include "coprou/nn/pooling.hpp"
+#include "coprou/nn/resnet.hpp"
+#include "coprou/nn/upsample.hpp"
+#include "coprou/testing/gradcheck.hpp"
+
+using namespace coprou;
+using coprou::testing::check_vjp;
+using coprou::testing::GradCheckOptions;
+using coprou::testing::GradCheckReport;
+
+namespace {
+
+template <int R>
+void fill_uniform(Tensor<double, R>& t, Rng& rng, double lo = -1, double hi = 1) {
+  for (Index i = 0; i < t.size(); ++i) t.data()[i] = rng.uniform(lo, hi);
+}
+// Values with |v| ≥ margin (away from the ReLU kink).
+template <int R>
+void fill_away_from_zero(Tensor<double, R>& t, Rng& rng, double margin = 0.05) {
+  for (Index i = 0; i < t.size(); ++i) {
+    const double v = rng.uniform(margin, 1.0);
+    t.data()[i] = rng.uniform() < 0.5 ? -v : v;
+  }
+}
+template <typename Module>
+void randomize_params(Module& m, Rng& rng, double scale = 0.5) {
+  m.visit("", nn::ParamVisitor<double>([&](nn::ParamRef<double>& r) {
+    if (r.kind == nn::ParamKind::counter) return;
+    for (int64_t i = 0; i < r.size; ++i) r.value[i] = r.value[i] + scale * rng.uniform(-1, 1);
+    if (r.kind == nn::ParamKind::buffer && r.name.find("running_var") != std::string::npos)
+      for (int64_t i = 0; i < r.size; ++i) r.value[i] = 0.5 + rng.uniform();
+  }));
+}
+
+GradCheckOptions tight() {
+  GradCheckOptions o;
+  o.tolerance = 1e-6;
+  return o;
+}
+
+/// VJP check of y = f(x) for a tensor output. `fwd()` recomputes and returns the output from the
+/// current values of x; `bwd(dy, grad)` writes Jᵀdy into `grad` (n entries, zeroed by the caller).
+template <int R>
+GradCheckReport vjp(const std::string& name, double* x, int64_t n,
+                    const std::function<const Tensor<double, R>&()>& fwd,
+                    const std::function<void(const Tensor<double, R>&, double*)>& bwd,
+                    GradCheckOptions opts = tight()) {
+  const Tensor<double, R> y0 = fwd();
+  Tensor<double, R> dy(dims_of(y0));
+  return check_vjp(
+      name, x, n, y0.size(),
+      [&](double* y) {
+        const auto& out = fwd();
+        std::copy(out.data(), out.data() + out.size(), y);
+      },
+      [&](const double* w, double* grad) {
+        fwd();
+        std::copy(w, w + dy.size(), dy.data());
+        bwd(dy, grad);
+      },
+      opts);
+}
+
+/// Copies the gradient of one parameter (by name) into `grad`.
+template <typename Module>
+void grad_of(Module& m, const std::string& name, double* grad) {
+  bool found = false;
+  m.visit("", nn::ParamVisitor<double>([&](nn::ParamRef<double>& r) {
+    if (r.name == name) {
+      std::copy(r.grad, r.grad + r.size, grad);
+      found = true;
+    }
+  }));
+  REQUIRE(found);
+}
+template <typename Module>
+nn::ParamRef<double> param(Module& m, const std::string& name) {
+  nn::ParamRef<double> out;
+  m.visit("", nn::ParamVisitor<double>([&](nn::ParamRef<double>& r) {
+    if (r.name == name) out = r;
+  }));
+  REQUIRE(out.value);
+  return out;
+}
+
+#define REQUIRE_GRAD(report)   \
+  do {                         \
+    const auto& rep_ = report; \
+    INFO(rep_.str());          \
+    CHECK(rep_.ok);            \
+  } while (0)
+
+/// Checks dx and every parameter gradient of a layer with forward(x, y, cache) /
+/// backward(x, dy, dx*, cache).
+template <typename Layer, typename Cache>
+void check_layer(const std::string& name, Layer& layer, Tensor4<double>& x) {
+  Cache cache;
+  Tensor4<double> y, dx;
+  auto fwd = [&]() -> const Tensor4<double>& {
+    layer.forward(x, y, cache);
+    return y;
+  };
+  REQUIRE_GRAD(vjp<4>(name + " dx", x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
+    nn::zero_dims(dx, dims_of(x));
+    layer.backward(x, dy, &dx, cache);
+    std::copy(dx.data(), dx.data() + dx.size(), g);
+  }));
+  std::vector<std::string> names;
+  layer.visit("", nn::ParamVisitor<double>([&](nn::ParamRef<double>& r) {
+    if (r.kind == nn::ParamKind::parameter) names.push_back(r.name);
+  }));
+  for (const auto& pn : names) {
+    auto p = param(layer, pn);
+    REQUIRE_GRAD(vjp<4>(name + " d" + pn, p.value, p.size, fwd, [&](const Tensor4<double>& dy, double* g) {
+      nn::zero_grad<double>(layer);
+      layer.backward(x, dy, nullptr, cache);
+      grad_of(layer, pn, g);
+    }));
+  }
+}
+
+}  // namespace
+
+TEST_CASE("Conv2d gradients: kernel, stride, zero and reflection padding, bias", "[nn][conv]") {
+  struct Cfg {
+    Index k, s, p;
+    bool bias;
+    nn::Padding mode;
+  };
+  const std::vector<Cfg> cfgs = {
+      {3, 1, 1, true, nn::Padding::zeros},   {3, 2, 1, false, nn::Padding::zeros},
+      {3, 1, 0, true, nn::Padding::zeros},   {3, 1, 1, true, nn::Padding::reflect},
+      {3, 2, 1, false, nn::Padding::reflect}, {7, 2, 3, false, nn::Padding::zeros},
+      {1, 1, 0, true, nn::Padding::zeros},   {1, 2, 0, false, nn::Padding::zeros},
+      {2, 2, 0, true, nn::Padding::zeros}};
+  Rng rng(11);
+  for (const auto& c : cfgs) {
+    nn::Conv2d<double> conv(2, 3, c.k, c.s, c.p, c.bias, c.mode);
+    fill_uniform(conv.weight.value, rng);
+    if (c.bias) fill_uniform(conv.bias.value, rng);
+    Tensor4<double> x(2, 2, 7, 6);
+    fill_uniform(x, rng);
+    const std::string name = "conv k" + std::to_string(c.k) + " s" + std::to_string(c.s) + " p" +
+                             std::to_string(c.p) + (c.mode == nn::Padding::reflect ? " reflect" : " zeros");
+    check_layer<nn::Conv2d<double>, nn::Conv2dCache<double>>(name, conv, x);
+  }
+}
+
+TEST_CASE("Conv2d matches a direct convolution, reflection included", "[nn][conv]") {
+  Rng rng(5);
+  for (auto mode : {nn::Padding::zeros, nn::Padding::reflect}) {
+    nn::Conv2d<double> conv(2, 2, 3, 2, 1, true, mode);
+    fill_uniform(conv.weight.value, rng);
+    fill_uniform(conv.bias.value, rng);
+    Tensor4<double> x(1, 2, 5, 6), y;
+    fill_uniform(x, rng);
+    nn::Conv2dCache<double> cache;
+    conv.forward(x, y, cache);
+    REQUIRE(shape_of(y) == std::vector<int64_t>{1, 2, 3, 3});
+    auto src = [&](Index i, Index n) -> Index {
+      if (i >= 0 && i < n) return i;
+      if (mode == nn::Padding::zeros) return -1;
+      return i < 0 ? -i : 2 * n - 2 - i;
+    };
+    for (Index o = 0; o < 2; ++o)
+      for (Index oy = 0; oy < 3; ++oy)
+        for (Index ox = 0; ox < 3; ++ox) {
+          double s = conv.bias.value(o);
+          for (Index c = 0; c < 2; ++c)
+            for (Index ky = 0; ky < 3; ++ky)
+              for (Index kx = 0; kx < 3; ++kx) {
+                const Index iy = src(oy * 2 - 1 + ky, 5), ix = src(ox * 2 - 1 + kx, 6);
+                if (iy >= 0 && ix >= 0) s += conv.weight.value(o, c, ky, kx) * x(0, c, iy, ix);
+              }
+          CHECK(y(0, o, oy, ox) == Approx(s).epsilon(1e-12));
+        }
+  }
+}
+
+TEST_CASE("backward accumulates and a wrong gradient fails the check", "[nn][conv]") {
+  Rng rng(3);
+  nn::Conv2d<double> conv(2, 2, 3, 1, 1, true);
+  fill_uniform(conv.weight.value, rng);
+  Tensor4<double> x(1, 2, 4, 4), y, dy, dx1, dx2;
+  fill_uniform(x, rng);
+  nn::Conv2dCache<double> cache;
+  conv.forward(x, y, cache);
+  dy = y;
+  fill_uniform(dy, rng);
+  nn::zero_dims(dx1, dims_of(x));
+  conv.backward(x, dy, &dx1, cache);
+  const Tensor1<double> gb1 = conv.bias.grad;
+  conv.backward(x, dy, &dx1, cache);  // a second call adds the same again
+  nn::zero_dims(dx2, dims_of(x));
+  conv.backward(x, dy, &dx2, cache);
+  for (Index i = 0; i < x.size(); ++i) CHECK(dx1.data()[i] == Approx(2 * dx2.data()[i]));
+  for (Index i = 0; i < 2; ++i) CHECK(conv.bias.grad(i) == Approx(3 * gb1(i)));
+
+  // The checker must reject a gradient that is 2% off and one that is zero.
+  Tensor4<double> dxw;
+  auto fwd = [&]() -> const Tensor4<double>& {
+    conv.forward(x, y, cache);
+    return y;
+  };
+  for (double scale : {1.02, 0.0}) {
+    const auto r = vjp<4>("conv dx scaled", x.data(), x.size(), fwd, [&](const Tensor4<double>& d, double* g) {
+      nn::zero_dims(dxw, dims_of(x));
+      conv.backward(x, d, &dxw, cache);
+      for (Index i = 0; i < x.size(); ++i) g[i] = scale * dxw.data()[i];
+    });
+    CHECK_FALSE(r.ok);
+  }
+}
+
+TEST_CASE("BatchNorm2d gradients in training and evaluation mode", "[nn][batchnorm]") {
+  Rng rng(7);
+  for (bool training : {true, false}) {
+    nn::BatchNorm2d<double> bn(3);
+    randomize_params(bn, rng);
+    bn.training = training;
+    Tensor4<double> x(2, 3, 3, 4);
+    fill_uniform(x, rng, -2, 2);
+    check_layer<nn::BatchNorm2d<double>, nn::BatchNormCache<double>>(
+        training ? "bn train" : "bn eval", bn, x);
+  }
+}
+
+TEST_CASE("BatchNorm2d running statistics (momentum 0.1, unbiased variance)", "[nn][batchnorm]") {
+  Rng rng(9);
+  nn::BatchNorm2d<double> bn(2);
+  bn.training = true;
+  bn.running_mean.setValues({0.5, -0.5});
+  bn.running_var.setValues({2.0, 1.0});
+  Tensor4<double> x(2, 2, 2, 3), y;
+  fill_uniform(x, rng, -3, 3);
+  nn::BatchNormCache<double> cache;
+  bn.forward(x, y, cache);
+  CHECK(bn.num_batches_tracked == 1);
+  for (Index c = 0; c < 2; ++c) {
+    double s = 0, ss = 0;
+    const int N = 12;
+    for (Index b = 0; b < 2; ++b)
+      for (Index i = 0; i < 6; ++i) s += x.data()[(b * 2 + c) * 6 + i];
+    const double mean = s / N;
+    for (Index b = 0; b < 2; ++b)
+      for (Index i = 0; i < 6; ++i) ss += std::pow(x.data()[(b * 2 + c) * 6 + i] - mean, 2);
+    const double rm0 = c == 0 ? 0.5 : -0.5, rv0 = c == 0 ? 2.0 : 1.0;
+    CHECK(bn.running_mean(c) == Approx(0.9 * rm0 + 0.1 * mean));
+    CHECK(bn.running_var(c) == Approx(0.9 * rv0 + 0.1 * ss / (N - 1)));
+    // Output: zero mean, biased variance 1/(1 + eps/var) per channel (γ = 1, β = 0).
+    double ys = 0, yss = 0;
+    for (Index b = 0; b < 2; ++b)
+      for (Index i = 0; i < 6; ++i) {
+        ys += y.data()[(b * 2 + c) * 6 + i];
+        yss += std::pow(y.data()[(b * 2 + c) * 6 + i], 2);
+      }
+    CHECK(std::abs(ys / N) < 1e-12);
+    CHECK(yss / N == Approx(1.0 / (1.0 + 1e-5 / (ss / N))).epsilon(1e-12));
+  }
+  bn.training = false;  // evaluation leaves the statistics alone
+  const double rm = bn.running_mean(0);
+  bn.forward(x, y, cache);
+  CHECK(bn.running_mean(0) == rm);
+  CHECK(bn.num_batches_tracked == 1);
+}
+
+TEST_CASE("ReLU, ELU and Sigmoid gradients", "[nn][activations]") {
+  Rng rng(13);
+  Tensor4<double> x(2, 3, 4, 5), y, dx;
+  fill_away_from_zero(x, rng);
+  using Fn = std::function<void(const Tensor4<double>&, Tensor4<double>&)>;
+  using Bn = std::function<void(const Tensor4<double>&, const Tensor4<double>&, Tensor4<double>&)>;
+  const std::vector<std::tuple<std::string, Fn, Bn>> acts = {
+      {"relu", [](auto& a, auto& b) { nn::relu_forward(a, b); },
+       [](auto& o, auto& g, auto& d) { nn::relu_backward(o, g, d); }},
+      {"elu", [](auto& a, auto& b) { nn::elu_forward(a, b); },
+       [](auto& o, auto& g, auto& d) { nn::elu_backward(o, g, d); }},
+      {"sigmoid", [](auto& a, auto& b) { nn::sigmoid_forward(a, b); },
+       [](auto& o, auto& g, auto& d) { nn::sigmoid_backward(o, g, d); }}};
+  for (const auto& a : acts) {
+    auto fwd = [&]() -> const Tensor4<double>& {
+      std::get<1>(a)(x, y);
+      return y;
+    };
+    REQUIRE_GRAD(vjp<4>(std::get<0>(a), x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
+      nn::zero_dims(dx, dims_of(x));
+      std::get<2>(a)(y, dy, dx);
+      std::copy(dx.data(), dx.data() + dx.size(), g);
+    }));
+  }
+  nn::relu_forward(x, y);
+  CHECK(*std::min_element(y.data(), y.data() + y.size()) == 0.0);
+  nn::elu_forward(x, y);
+  CHECK(y.data()[1] == Approx(x.data()[1] > 0 ? x.data()[1] : std::expm1(x.data()[1])));
+}
+
+TEST_CASE("MaxPool 3x3/2 pad 1 and spatial mean gradients", "[nn][pooling]") {
+  // Distinct values (a shuffled ramp, spacing 0.01 ≫ the difference step) so no window has a tie.
+  Tensor4<double> x(2, 2, 7, 6), y, dx;
+  std::vector<Index> perm(static_cast<size_t>(x.size()));
+  std::iota(perm.begin(), perm.end(), 0);
+  Rng rng(17);
+  for (size_t i = perm.size() - 1; i > 0; --i) std::swap(perm[i], perm[rng.below(i + 1)]);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = 0.01 * perm[i] - 0.8;
+  nn::MaxPool2d pool;
+  nn::MaxPoolCache<double> cache;
+  auto fwd = [&]() -> const Tensor4<double>& {
+    pool.forward(x, y, cache);
+    return y;
+  };
+  REQUIRE(shape_of(fwd()) == std::vector<int64_t>{2, 2, 4, 3});
+  // Padded cells never win: the corner output is the max of the 2x2 corner of the input.
+  CHECK(y(0, 0, 0, 0) == std::max({x(0, 0, 0, 0), x(0, 0, 0, 1), x(0, 0, 1, 0), x(0, 0, 1, 1)}));
+  REQUIRE_GRAD(vjp<4>("maxpool", x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
+    nn::zero_dims(dx, dims_of(x));
+    pool.backward(dy, dx, cache);
+    std::copy(dx.data(), dx.data() + dx.size(), g);
+  }));
+
+  Tensor2<double> m;
+  auto fwd_mean = [&]() -> const Tensor2<double>& {
+    nn::spatial_mean_forward(x, m);
+    return m;
+  };
+  REQUIRE_GRAD(vjp<2>("spatial mean", x.data(), x.size(), fwd_mean, [&](const Tensor2<double>& dy, double* g) {
+    nn::zero_dims(dx, dims_of(x));
+    nn::spatial_mean_backward(dy, dx);
+    std::copy(dx.data(), dx.data() + dx.size(), g);
+  }));
+}
+
+TEST_CASE("nearest and bilinear upsampling, channel concatenation", "[nn][upsample]") {
+  Rng rng(19);
+  Tensor4<double> x(2, 2, 3, 4), y, dx;
+  fill_uniform(x, rng);
+  auto fwd_near = [&]() -> const Tensor4<double>& {
+    nn::upsample_nearest_forward(x, y, 2);
+    return y;
+  };
+  REQUIRE_GRAD(vjp<4>("nearest x2", x.data(), x.size(), fwd_near, [&](const Tensor4<double>& dy, double* g) {
+    nn::zero_dims(dx, dims_of(x));
+    nn::upsample_nearest_backward(dy, dx, 2);
+    std::copy(dx.data(), dx.data() + dx.size(), g);
+  }));
+  CHECK(fwd_near()(1, 1, 5, 7) == x(1, 1, 2, 3));
+  struct Size {
+    Index h, w;
+    bool align;
+  };
+  for (const Size s : {Size{6, 8, false}, Size{7, 9, false}, Size{7, 9, true}, Size{2, 3, false}}) {
+    auto fwd = [&]() -> const Tensor4<double>& {
+      nn::upsample_bilinear_forward(x, y, s.h, s.w, s.align);
+      return y;
+    };
+    REQUIRE_GRAD(vjp<4>("bilinear " + std::to_string(s.h) + "x" + std::to_string(s.w) + (s.align ? " align" : ""),
+                        x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
+                          nn::zero_dims(dx, dims_of(x));
+                          nn::upsample_bilinear_backward(dy, dx, s.align);
+                          std::copy(dx.data(), dx.data() + dx.size(), g);
+                        }));
+  }
+  // align_corners = false, ×2: output 1 of a row lies at source 0.25 (PyTorch's formula).
+  nn::upsample_bilinear_forward(x, y, 6, 8, false);
+  CHECK(y(0, 0, 0, 1) == Approx(0.75 * x(0, 0, 0, 0) + 0.25 * x(0, 0, 0, 1)));
+  nn::upsample_bilinear_forward(x, y, 5, 7, true);
+  CHECK(y(0, 0, 4, 6) == Approx(x(0, 0, 2, 3)));
+
+  Tensor4<double> b(2, 3, 3, 4), db;
+  fill_uniform(b, rng);
+  auto fwd_cat = [&]() -> const Tensor4<double>& {
+    nn::concat_channels_forward(x, b, y);
+    return y;
+  };
+  REQUIRE_GRAD(vjp<4>("concat da", x.data(), x.size(), fwd_cat, [&](const Tensor4<double>& dy, double* g) {
+    nn::zero_dims(dx, dims_of(x));
+    nn::concat_channels_backward(dy, &dx, nullptr, 2);
+    std::copy(dx.data(), dx.data() + dx.size(), g);
+  }));
+  REQUIRE_GRAD(vjp<4>("concat db", b.data(), b.size(), fwd_cat, [&](const Tensor4<double>& dy, double* g) {
+    nn::zero_dims(db, dims_of(b));
+    nn::concat_channels_backward(dy, nullptr, &db, 2);
+    std::copy(db.data(), db.data() + db.size(), g);
+  }));
+}
+
+TEST_CASE("BasicBlock gradients, with and without the 1x1/2 downsample", "[nn][resnet]") {
+  Rng rng(23);
+  for (Index stride : {1, 2}) {
+    const Index cin = stride == 1 ? 3 : 2;
+    nn::BasicBlock<double> block(cin, 3, stride);
+    REQUIRE(block.has_downsample == (stride == 2));
+    randomize_params(block, rng);
+    block.conv1.weight.value = block.conv1.weight.value * 0.5;
+    block.set_training(true);
+    Tensor4<double> x(2, cin, 6, 5);
+    fill_uniform(x, rng);
+    nn::BasicBlockCache<double> cache;
+    Tensor4<double> dx;
+    auto fwd = [&]() -> const Tensor4<double>& {
+      block.forward(x, cache);
+      return cache.out;
+    };
+    GradCheckOptions o;
+    o.tolerance = 1e-5;
+    o.max_elements = 40;
+    const std::string name = stride == 1 ? "block s1" : "block s2 downsample";
+    REQUIRE_GRAD(vjp<4>(name + " dx", x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
+      nn::zero_dims(dx, dims_of(x));
+      block.backward(x, dy, &dx, cache);
+      std::copy(dx.data(), dx.data() + dx.size(), g);
+    }, o));
+    std::vector<std::string> names;
+    block.visit("", nn::ParamVisitor<double>([&](nn::ParamRef<double>& r) {
+      if (r.kind == nn::ParamKind::parameter) names.push_back(r.name);
+    }));
+    CHECK(names.size() == (stride == 2 ? 9u : 6u));
+    for (const auto& pn : names) {
+      auto p = param(block, pn);
+      REQUIRE_GRAD(vjp<4>(name + " d" + pn, p.value, p.size, fwd, [&](const Tensor4<double>& dy, double* g) {
+        nn::zero_grad<double>(block);
+        block.backward(x, dy, nullptr, cache);
+        grad_of(block, pn, g);
+      }, o));
+    }
+  }
+}
