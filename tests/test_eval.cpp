@@ -169,7 +169,7 @@ Eigen::Matrix3d rot_y(double a) { return Eigen::AngleAxisd(a, Eigen::Vector3d::U
 // ---------------------------------------------------------------------------------------------
 // Reference data
 
-TEST_CASE("every reference output in expected_values.csv is reproduced (5 modes x 16 files)", "[eval][reference]") {
+TEST_CASE("every reference output in expected_values.csv is reproduced (every file, all five modes)", "[eval][reference]") {
   if (!have_data()) return;
   const auto rows = read_expected();
   REQUIRE(rows.size() >= 80);
@@ -542,6 +542,41 @@ TEST_CASE("coprou eval --json reproduces Table A1 from the command line", "[eval
     std::sort(ates.begin(), ates.end());
     check_close(j.at("median").at("ate").get<double>(), ates[1], method + " median ate");
   }
+}
+
+TEST_CASE("coprou eval --gt-dir/--pred-dir: sequences, mean and median, no-segment runs left out of t_err", "[eval][cli]") {
+  if (!have_data()) return;
+  namespace fs = std::filesystem;
+  const fs::path gt_dir = tmp_path("gt_dir"), pred_dir = tmp_path("pred_dir");
+  fs::create_directories(gt_dir);
+  fs::create_directories(pred_dir);
+  for (const char* seq : {"09.txt", "10.txt"}) fs::copy_file(kData + "gt_poses/" + seq, gt_dir / seq, fs::copy_options::overwrite_existing);
+  fs::copy_file(kData + "published/KPDepth-VO/10.txt", pred_dir / "10.txt", fs::copy_options::overwrite_existing);
+  fs::copy_file(kData + "derived/KPDepth-VO-first100/09.txt", pred_dir / "09.txt", fs::copy_options::overwrite_existing);
+  std::string out, err;
+  REQUIRE(run_tool("eval --json --gt-dir " + gt_dir.string() + " --pred-dir " + pred_dir.string() + " --plot " +
+                       tmp_path("plots"), &out, &err) == 0);
+  const auto j = nlohmann::json::parse(out);
+  REQUIRE(j.at("sequences").size() == 2);
+  const Expected *e09 = nullptr, *e10 = nullptr;
+  const auto rows = read_expected();
+  for (const auto& e : rows) {
+    if (e.align != "7dof") continue;
+    if (e.file == "derived/KPDepth-VO-first100/09.txt") e09 = &e;
+    if (e.file == "published/KPDepth-VO/10.txt") e10 = &e;
+  }
+  REQUIRE((e09 && e10));
+  CHECK(j.at("sequences").at("09").at("no_segments").get<bool>());
+  check_close(j.at("sequences").at("10").at("t_err").get<double>(), e10->t_err, "10 t_err");
+  check_close(j.at("mean").at("t_err").get<double>(), e10->t_err, "mean t_err (09 has no segments)");
+  check_close(j.at("mean").at("ate").get<double>(), 0.5 * (e09->ate + e10->ate), "mean ate");
+  check_close(j.at("median").at("ate").get<double>(), 0.5 * (e09->ate + e10->ate), "median ate (two values)");
+  CHECK(j.at("mean").at("sequences_with_segments").get<int>() == 1);
+  CHECK(fs::exists(tmp_path("plots/10.svg")));
+  CHECK(fs::exists(tmp_path("plots/09_segments.svg")));
+  fs::remove(gt_dir / "10.txt");
+  CHECK(run_tool("eval --gt-dir " + gt_dir.string() + " --pred-dir " + pred_dir.string(), &out, &err) != 0);
+  CHECK(err.find("no ground truth") != std::string::npos);
 }
 
 TEST_CASE("coprou eval: one pair, the short case, plots, and errors", "[eval][cli]") {

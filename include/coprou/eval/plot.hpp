@@ -130,7 +130,7 @@ inline std::string trajectory_svg(const EvalResult& r, const std::string& title)
   // Equal aspect: widen the shorter range about its centre, with a 5 % margin.
   const double span = std::max({xmax - xmin, zmax - zmin, 1e-6}) * 1.05;
   const double cx = 0.5 * (xmin + xmax), cz = 0.5 * (zmin + zmax);
-  const int W = 520, H = 560;
+  const int W = 520, H = 540;
   svg::Frame fr{70, 40, 430, 430, cx - span / 2, cx + span / 2, cz - span / 2, cz + span / 2};
   std::string s = svg::header(W, H);
   s += svg::text(W / 2.0, 22, title, "middle", 14);
