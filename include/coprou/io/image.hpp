@@ -1,5 +1,5 @@
 // 8-bit image files through Debian's stb (libstb-dev). To stay header-only, stb is compiled
-// here with static linkage (STB_IMAGE_STATIC / STBIW_STATIC), so every translation unit that
+// here with static linkage (STB_IMAGE_STATIC / STB_IMAGE_WRITE_STATIC), so every translation unit that
 // includes this header has its own private copy and no symbols clash with a user's own stb.
 #pragma once
 
@@ -24,7 +24,7 @@
 #define STBI_ONLY_JPEG
 #define STBI_FAILURE_USERMSG
 #include <stb/stb_image.h>
-#define STBIW_STATIC
+#define STB_IMAGE_WRITE_STATIC
 #define STB_IMAGE_WRITE_IMPLEMENTATION
 #include <stb/stb_image_write.h>
 #if defined(__GNUC__)

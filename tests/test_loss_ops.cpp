@@ -1,0 +1,384 @@
+// loss/: a double-precision gradient check for every op and for the whole objective in every
+// preset (stop-gradient weights frozen, SPEC §3), property tests, and error tests.
+#include <catch2/catch.hpp>
+
+#include "coprou/loss/objective.hpp"
+#include "coprou/testing/gradcheck.hpp"
+#include "loss_fixtures.hpp"
+
+using namespace coprou;
+using testing::check_vjp;
+
+namespace {
+
+Tensor4<double> random_tensor(uint64_t seed, Index B, Index C, Index H, Index W, double lo, double hi) {
+  Rng rng(seed);
+  Tensor4<double> t(B, C, H, W);
+  for (Index i = 0; i < t.size(); ++i) t.data()[i] = rng.uniform(lo, hi);
+  return t;
+}
+
+/// Checks d(Σ w·f(x))/dx for a map-to-map op: f writes `out`, back accumulates into `dx`.
+template <typename F, typename Bk>
+testing::GradCheckReport check_map_op(const std::string& name, Tensor4<double>& x, Index m, F&& f, Bk&& back) {
+  auto forward = [&](double* y) { f(y); };
+  auto vjp = [&](const double* w, double* g) {
+    Tensor4<double> gx(dims_of(x));
+    gx.setZero();
+    back(w, gx);
+    for (Index i = 0; i < gx.size(); ++i) g[i] += gx.data()[i];
+  };
+  return check_vjp(name, x.data(), x.size(), m, forward, vjp);
+}
+
+#define REQUIRE_GRAD_OK(report)  \
+  do {                           \
+    const auto r_ = (report);    \
+    INFO(r_.str());              \
+    CHECK(r_.ok);                \
+  } while (0)
+
+}  // namespace
+
+TEST_CASE("SSIM of an image with itself is 1 (loss 0) and is symmetric", "[ssim]") {
+  Tensor4<double> x = random_tensor(1, 1, 3, 7, 9, -1, 1), y = random_tensor(2, 1, 3, 7, 9, -1, 1), out, out2;
+  SsimCache<double> c;
+  ssim_forward(x, x, SsimOptions{}, c, out);
+  for (Index i = 0; i < out.size(); ++i) CHECK(std::abs(out.data()[i]) < 1e-12);
+  for (Index i = 0; i < c.ssim.size(); ++i) CHECK(c.ssim.data()[i] == Approx(1.0));
+  ssim_forward(x, y, SsimOptions{}, c, out);
+  ssim_forward(y, x, SsimOptions{}, c, out2);
+  for (Index i = 0; i < out.size(); ++i) CHECK(out.data()[i] == Approx(out2.data()[i]));
+}
+
+TEST_CASE("SSIM gradient w.r.t. both images", "[ssim][gradcheck]") {
+  Tensor4<double> x = random_tensor(3, 2, 2, 6, 7, -1, 1), y = random_tensor(4, 2, 2, 6, 7, -1, 1), out;
+  SsimCache<double> c;
+  const Index m = x.size();
+  auto f = [&](double* o) {
+    ssim_forward(x, y, SsimOptions{}, c, out);
+    std::copy(out.data(), out.data() + m, o);
+  };
+  auto bw = [&](const double* w, Tensor4<double>& g, bool wrt_x) {
+    ssim_forward(x, y, SsimOptions{}, c, out);
+    Tensor4<double> d(dims_of(out));
+    std::copy(w, w + m, d.data());
+    ssim_backward(x, y, c, d, wrt_x ? &g : nullptr, wrt_x ? nullptr : &g);
+  };
+  REQUIRE_GRAD_OK(check_map_op("ssim d/dx", x, m, f, [&](const double* w, Tensor4<double>& g) { bw(w, g, true); }));
+  REQUIRE_GRAD_OK(check_map_op("ssim d/dy", y, m, f, [&](const double* w, Tensor4<double>& g) { bw(w, g, false); }));
+}
+
+TEST_CASE("residual gradient, with and without the L1 clamp", "[residual][gradcheck]") {
+  for (bool clamp : {false, true}) {
+    Tensor4<double> tgt = random_tensor(5, 1, 3, 4, 5, -1.5, 1.5), warped = random_tensor(6, 1, 3, 4, 5, -1.5, 1.5);
+    Tensor4<double> s = random_tensor(7, 1, 3, 4, 5, 0, 1), l1, r;
+    const Index m = tgt.size();
+    auto f = [&](double* o) {
+      residual_forward(tgt, warped, &s, 0.85, clamp, l1, r);
+      std::copy(r.data(), r.data() + m, o);
+    };
+    REQUIRE_GRAD_OK(check_map_op(std::string("residual d/dwarped clamp=") + (clamp ? "on" : "off"), warped, m, f,
+                                 [&](const double* w, Tensor4<double>& g) {
+                                   Tensor4<double> d(dims_of(tgt));
+                                   std::copy(w, w + m, d.data());
+                                   residual_backward(tgt, warped, true, 0.85, clamp, d, g, static_cast<Tensor4<double>*>(nullptr));
+                                 }));
+    REQUIRE_GRAD_OK(check_map_op("residual d/dssim", s, m, f, [&](const double* w, Tensor4<double>& g) {
+      Tensor4<double> d(dims_of(tgt)), dw(dims_of(tgt));
+      std::copy(w, w + m, d.data());
+      dw.setZero();
+      residual_backward(tgt, warped, true, 0.85, clamp, d, dw, &g);
+    }));
+  }
+}
+
+TEST_CASE("sigma_eff (combined, single), Laplace NLL and the sigma clamp", "[photometric][gradcheck]") {
+  Tensor4<double> st = random_tensor(8, 2, 1, 4, 5, 0.1, 0.9), sw = random_tensor(9, 2, 1, 4, 5, 0.1, 0.9), se;
+  const Index m = st.size();
+  for (UncertaintyMode mode : {UncertaintyMode::combined, UncertaintyMode::single}) {
+    auto f = [&](double* o) {
+      sigma_eff_forward(mode, st, &sw, se);
+      std::copy(se.data(), se.data() + m, o);
+    };
+    auto back = [&](const double* w, Tensor4<double>* gt, Tensor4<double>* gw) {
+      sigma_eff_forward(mode, st, &sw, se);
+      Tensor4<double> d(dims_of(se));
+      std::copy(w, w + m, d.data());
+      sigma_eff_backward(mode, st, &sw, se, d, gt, gw);
+    };
+    REQUIRE_GRAD_OK(check_map_op("sigma_eff d/dtgt", st, m, f, [&](const double* w, Tensor4<double>& g) { back(w, &g, nullptr); }));
+    if (mode == UncertaintyMode::combined)
+      REQUIRE_GRAD_OK(check_map_op("sigma_eff d/dwarped", sw, m, f, [&](const double* w, Tensor4<double>& g) { back(w, nullptr, &g); }));
+  }
+  Tensor4<double> r = random_tensor(10, 2, 3, 4, 5, 0, 1), out;
+  const Index mr = r.size();
+  auto f = [&](double* o) {
+    laplace_nll_forward(r, st, out);
+    std::copy(out.data(), out.data() + mr, o);
+  };
+  auto back = [&](const double* w, Tensor4<double>* gr, Tensor4<double>* gs) {
+    Tensor4<double> d(dims_of(r));
+    std::copy(w, w + mr, d.data());
+    laplace_nll_backward(r, st, d, gr, gs);
+  };
+  REQUIRE_GRAD_OK(check_map_op("laplace d/dr", r, mr, f, [&](const double* w, Tensor4<double>& g) { back(w, &g, nullptr); }));
+  REQUIRE_GRAD_OK(check_map_op("laplace d/dsigma", st, mr, f, [&](const double* w, Tensor4<double>& g) { back(w, nullptr, &g); }));
+
+  Tensor4<double> raw = random_tensor(11, 1, 1, 5, 6, -0.4, 1.4), clamped;
+  auto fc = [&](double* o) {
+    clamp_forward(raw, 0.0, 1.0, clamped);
+    std::copy(clamped.data(), clamped.data() + raw.size(), o);
+  };
+  REQUIRE_GRAD_OK(check_map_op("clamp", raw, raw.size(), fc, [&](const double* w, Tensor4<double>& g) {
+    Tensor4<double> d(dims_of(raw));
+    std::copy(w, w + raw.size(), d.data());
+    clamp_backward(raw, 0.0, 1.0, d, g);
+  }));
+  CHECK_THROWS_WITH(sigma_eff_forward(UncertaintyMode::none, st, &sw, se), Catch::Contains("none"));
+}
+
+TEST_CASE("geometry consistency gradient w.r.t. computed and sampled depth", "[geometry][gradcheck]") {
+  Tensor4<double> Z4 = random_tensor(12, 2, 1, 4, 5, 1, 10), Dw = random_tensor(13, 2, 1, 4, 5, 1, 10), diff;
+  const Index m = Dw.size();
+  auto Z3 = [&] {
+    Tensor3<double> z(2, 4, 5);
+    std::copy(Z4.data(), Z4.data() + m, z.data());
+    return z;
+  };
+  auto f = [&](double* o) {
+    geometry_diff_forward(Z3(), Dw, diff);
+    std::copy(diff.data(), diff.data() + m, o);
+  };
+  REQUIRE_GRAD_OK(check_map_op("geometry d/dZ", Z4, m, f, [&](const double* w, Tensor4<double>& g) {
+    Tensor4<double> d(dims_of(Dw));
+    std::copy(w, w + m, d.data());
+    Tensor3<double> gz(2, 4, 5);
+    gz.setZero();
+    geometry_diff_backward(Z3(), Dw, d, &gz, static_cast<Tensor4<double>*>(nullptr));
+    for (Index i = 0; i < m; ++i) g.data()[i] += gz.data()[i];
+  }));
+  REQUIRE_GRAD_OK(check_map_op("geometry d/dD~", Dw, m, f, [&](const double* w, Tensor4<double>& g) {
+    Tensor4<double> d(dims_of(Dw));
+    std::copy(w, w + m, d.data());
+    geometry_diff_backward(Z3(), Dw, d, static_cast<Tensor3<double>*>(nullptr), &g);
+  }));
+}
+
+TEST_CASE("masked means: rules and gradient", "[masks][gradcheck]") {
+  Tensor4<double> V = random_tensor(14, 2, 3, 4, 5, -1, 1), M(2, 1, 4, 5);
+  Rng rng(15);
+  for (Index i = 0; i < M.size(); ++i) M.data()[i] = rng.uniform() < 0.3 ? 1.0 : 0.0;
+  MaskedMeanOptions plain{MaskedMeanRule::plain, 0.05, 10000};
+  const MaskedMean mm = masked_mean_forward(V, M, plain);
+  REQUIRE(mm.taken);
+  CHECK(mm.expanded_count == 3 * mm.mask_count);
+  double manual = 0;
+  for (Index b = 0; b < 2; ++b)
+    for (Index c = 0; c < 3; ++c)
+      for (Index y = 0; y < 4; ++y)
+        for (Index x = 0; x < 5; ++x) manual += V(b, c, y, x) * M(b, 0, y, x);
+  CHECK(mm.value == Approx(manual / mm.expanded_count));
+  double w = 0.7;
+  auto f = [&](double* o) { o[0] = masked_mean_forward(V, M, plain).value; };
+  auto back = [&](const double* wv, double* g) {
+    Tensor4<double> gv(dims_of(V));
+    gv.setZero();
+    masked_mean_backward(M, masked_mean_forward(V, M, plain), wv[0], gv);
+    for (Index i = 0; i < gv.size(); ++i) g[i] += gv.data()[i];
+  };
+  (void)w;
+  REQUIRE_GRAD_OK(check_vjp("masked mean", V.data(), V.size(), 1, f, back));
+  // The releases' thresholds: too small a mask gives the constant 0.
+  CHECK_FALSE(masked_mean_forward(V, M, MaskedMeanOptions{MaskedMeanRule::fraction, 0.5, 0}).taken);
+  CHECK_FALSE(masked_mean_forward(V, M, MaskedMeanOptions{MaskedMeanRule::count, 0, 10000}).taken);
+  CHECK(masked_mean_forward(V, M, MaskedMeanOptions{MaskedMeanRule::count, 0, 3}).taken);
+  Tensor4<double> empty(2, 1, 4, 5);
+  empty.setZero();
+  CHECK(masked_mean_forward(V, empty, plain).value == 0.0);
+}
+
+TEST_CASE("auto-mask keeps pixels where warping beats the identity", "[masks]") {
+  Tensor4<double> tgt(1, 3, 1, 2), ref(1, 3, 1, 2), l1(1, 3, 1, 2), mask;
+  tgt.setConstant(0.5);
+  ref.setConstant(0.0);   // identity error 0.5 everywhere
+  l1.setValues({{{{0.1, 0.9}}, {{0.1, 0.9}}, {{0.1, 0.9}}}});
+  Tensor3<double> valid(1, 1, 2);
+  valid.setConstant(1.0);
+  auto_mask_forward(true, tgt, ref, l1, valid, mask);
+  CHECK(mask(0, 0, 0, 0) == 1.0);
+  CHECK(mask(0, 0, 0, 1) == 0.0);
+  valid(0, 0, 0) = 0;
+  auto_mask_forward(true, tgt, ref, l1, valid, mask);
+  CHECK(mask(0, 0, 0, 0) == 0.0);
+  auto_mask_forward(false, tgt, ref, l1, valid, mask);
+  CHECK(mask(0, 0, 0, 1) == 1.0);
+}
+
+TEST_CASE("smoothness gradient on mean-normalised depth; scale invariance", "[smoothness][gradcheck]") {
+  Tensor4<double> D = random_tensor(16, 2, 1, 5, 6, 1, 5), img = random_tensor(17, 2, 3, 5, 6, -1, 1);
+  SmoothnessCache<double> c;
+  const double s1 = smoothness_forward(D, img, c);
+  Tensor4<double> D3 = D * 3.0;
+  CHECK(smoothness_forward(D3, img, c) == Approx(s1).epsilon(1e-6));  // d = D/mean(D)
+  auto f = [&](double* o) { o[0] = smoothness_forward(D, img, c); };
+  auto back = [&](const double* w, double* g) {
+    smoothness_forward(D, img, c);
+    Tensor4<double> gd(dims_of(D));
+    gd.setZero();
+    smoothness_backward(D, c, w[0], gd);
+    for (Index i = 0; i < gd.size(); ++i) g[i] += gd.data()[i];
+  };
+  REQUIRE_GRAD_OK(check_vjp("smoothness", D.data(), D.size(), 1, f, back));
+}
+
+namespace {
+// The whole objective of a preset, d total / d every differentiable input, with the
+// stop-gradient weights frozen at their values at the base point (SPEC §3).
+void check_preset(const std::string& preset, uint64_t seed) {
+  LossConfig cfg = LossConfig::preset_config(preset);
+  cfg.masked_mean.rule = MaskedMeanRule::plain;  // small inputs would fall below 5 % / 10000
+  auto d = fixtures::random_inputs(seed, 2, 9, 11);
+  Objective<double> objective(cfg);
+  const LossValues base = objective.forward(d.inputs());
+  REQUIRE(std::isfinite(base.total));
+  double outside = 0;
+  for (const auto& t : base.terms) {
+    REQUIRE(t.stats.photo_mean.taken);
+    outside += 2 * 9 * 11 - t.stats.valid_inbounds;
+  }
+  REQUIRE(outside > 10);  // some pixels project outside the image
+  auto g = d.zero_grads(cfg.uses_sigma());
+  objective.backward(g);
+  objective.freeze_constant_weights();
+  auto total = [&] { return objective.forward(d.inputs()).total; };
+  // Tolerance 1e-4 with a floor of 1e-3·max|g|. The total is O(1), so a step h leaves a
+  // round-off of ~1e-16/h in each difference: h = 1e-5 for depths and sigmas (each moves one
+  // pixel). Poses move every pixel at once, so their step is 1e-7, to keep the bilinear cells
+  // (kinks of the sampler) from changing inside the difference.
+  auto run = [&](const std::string& name, double* x, Index n, const double* grad) {
+    testing::GradCheckOptions opts;
+    opts.tolerance = 1e-4;
+    opts.step = name.rfind("pose", 0) == 0 ? 1e-7 : 1e-5;
+    auto r = testing::check_gradient(preset + " d total/d " + name, x, n, grad, total, opts);
+    INFO(r.str());
+    CHECK(r.ok);
+  };
+  run("tgt_depth", d.tgt_depth.data(), d.tgt_depth.size(), d.d_tgt_depth.data());
+  if (cfg.uses_sigma()) run("tgt_sigma", d.tgt_sigma.data(), d.tgt_sigma.size(), d.d_tgt_sigma.data());
+  for (int k = 0; k < 2; ++k) {
+    const std::string s = std::to_string(k);
+    run("ref_depth_" + s, d.ref_depth[k].data(), d.ref_depth[k].size(), d.d_ref_depth[k].data());
+    if (cfg.uses_sigma()) run("ref_sigma_" + s, d.ref_sigma[k].data(), d.ref_sigma[k].size(), d.d_ref_sigma[k].data());
+    run("pose_" + s, d.pose[k].data(), d.pose[k].size(), d.d_pose[k].data());
+    run("pose_inv_" + s, d.pose_inv[k].data(), d.pose_inv[k].size(), d.d_pose_inv[k].data());
+  }
+}
+}  // namespace
+
+TEST_CASE("objective gradient: coprou-official", "[objective][gradcheck]") { check_preset("coprou-official", 21); }
+TEST_CASE("objective gradient: coprou-paper", "[objective][gradcheck]") { check_preset("coprou-paper", 22); }
+TEST_CASE("objective gradient: single-uncertainty", "[objective][gradcheck]") { check_preset("single-uncertainty", 23); }
+TEST_CASE("objective gradient: sc-depth", "[objective][gradcheck]") { check_preset("sc-depth", 24); }
+
+TEST_CASE("objective gradient: the constant self-discovered mask and no SSIM", "[objective][gradcheck]") {
+  // Not a preset: the CoProU code's with_mask switch, and with_ssim off, checked on their own.
+  LossConfig cfg = LossConfig::preset_config("coprou-official");
+  cfg.set("self_mask", "constant");
+  cfg.set("with_ssim", "off");
+  cfg.masked_mean.rule = MaskedMeanRule::plain;
+  auto d = fixtures::random_inputs(25, 1, 8, 10);
+  Objective<double> objective(cfg);
+  objective.forward(d.inputs());
+  auto g = d.zero_grads(true);
+  objective.backward(g);
+  objective.freeze_constant_weights();
+  auto total = [&] { return objective.forward(d.inputs()).total; };
+  testing::GradCheckOptions opts;
+  opts.tolerance = 1e-4;  // see check_preset
+  opts.step = 1e-5;
+  auto r = testing::check_gradient("with_mask d/d tgt_depth", d.tgt_depth.data(), d.tgt_depth.size(), d.d_tgt_depth.data(),
+                                   total, opts);
+  INFO(r.str());
+  CHECK(r.ok);
+  auto rs = testing::check_gradient("with_mask d/d ref_sigma_1", d.ref_sigma[1].data(), d.ref_sigma[1].size(),
+                                    d.d_ref_sigma[1].data(), total, opts);
+  INFO(rs.str());
+  CHECK(rs.ok);
+}
+
+TEST_CASE("the stop-gradient is real: unfrozen finite differences differ", "[objective]") {
+  // The released gradient treats (1 − σ_eff) as a constant, so it is *not* the derivative of
+  // the total; a check that did not freeze the weight must see the difference.
+  auto d = fixtures::random_inputs(21, 2, 9, 11);
+  LossConfig cfg = LossConfig::preset_config("coprou-official");
+  cfg.masked_mean.rule = MaskedMeanRule::plain;
+  Objective<double> objective(cfg);
+  objective.forward(d.inputs());
+  auto g = d.zero_grads(true);
+  objective.backward(g);
+  auto total = [&] { return objective.forward(d.inputs()).total; };
+  auto r = testing::check_gradient("unfrozen d/d tgt_sigma", d.tgt_sigma.data(), d.tgt_sigma.size(), d.d_tgt_sigma.data(), total);
+  CHECK_FALSE(r.ok);
+}
+
+TEST_CASE("backward accumulates into the given gradients", "[objective]") {
+  auto d = fixtures::random_inputs(30, 1, 8, 10);
+  Objective<double> objective(LossConfig::preset_config("coprou-official"));
+  objective.forward(d.inputs());
+  auto g = d.zero_grads(true);
+  objective.backward(g);
+  const Tensor4<double> once = d.d_tgt_depth;
+  objective.backward(g);
+  for (Index i = 0; i < once.size(); ++i) CHECK(d.d_tgt_depth.data()[i] == Approx(2 * once.data()[i]));
+}
+
+TEST_CASE("float and double objectives agree", "[objective]") {
+  auto d = fixtures::random_inputs(31, 2, 9, 11);
+  Objective<double> od(LossConfig::preset_config("coprou-paper"));
+  const double total = od.forward(d.inputs()).total;
+  fixtures::ObjectiveData<float> f;
+  f.tgt_img = cast_tensor<float>(d.tgt_img);
+  f.tgt_depth = cast_tensor<float>(d.tgt_depth);
+  f.tgt_sigma = cast_tensor<float>(d.tgt_sigma);
+  f.K = cast_tensor<float>(d.K);
+  for (int k = 0; k < 2; ++k) {
+    f.ref_img.push_back(cast_tensor<float>(d.ref_img[k]));
+    f.ref_depth.push_back(cast_tensor<float>(d.ref_depth[k]));
+    f.ref_sigma.push_back(cast_tensor<float>(d.ref_sigma[k]));
+    f.pose.push_back(cast_tensor<float>(d.pose[k]));
+    f.pose_inv.push_back(cast_tensor<float>(d.pose_inv[k]));
+  }
+  Objective<float> of(LossConfig::preset_config("coprou-paper"));
+  CHECK(of.forward(f.inputs()).total == Approx(total).epsilon(1e-4));
+}
+
+TEST_CASE("objective errors name the offending tensor", "[objective][errors]") {
+  auto d = fixtures::random_inputs(40, 1, 8, 10);
+  Objective<double> objective(LossConfig::preset_config("coprou-official"));
+  d.ref_depth[1].resize(1, 1, 8, 9);
+  CHECK_THROWS_WITH(objective.forward(d.inputs()), Catch::Contains("ref_depth_1") && Catch::Contains("[1,1,8,10]"));
+  auto d2 = fixtures::random_inputs(41, 1, 8, 10);
+  auto in = d2.inputs();
+  in.tgt_sigma = nullptr;
+  CHECK_THROWS_WITH(objective.forward(in), Catch::Contains("tgt_sigma"));
+  Objective<double> sc(LossConfig::preset_config("sc-depth"));
+  CHECK_NOTHROW(sc.forward(in));  // sc-depth needs no uncertainty
+}
+
+TEST_CASE("presets and switches", "[config][errors]") {
+  for (const auto& name : LossConfig::preset_names()) CHECK(LossConfig::preset_config(name).preset == name);
+  const LossConfig paper = LossConfig::preset_config("coprou-paper");
+  CHECK(paper.warp.sampling == Sampling::exact);
+  CHECK(paper.w_geo == 0.5);
+  const LossConfig sc = LossConfig::preset_config("sc-depth");
+  CHECK(sc.self_mask == SelfMask::with_gradient);
+  CHECK(sc.clamp_l1);
+  CHECK(sc.masked_mean.rule == MaskedMeanRule::count);
+  CHECK_THROWS_WITH(LossConfig::preset_config("monodepth"), Catch::Contains("monodepth"));
+  LossConfig c;
+  for (const auto& key : LossConfig::option_names()) CHECK_THROWS(c.set(key, "not-a-value"));
+  c.set("w_geo", "0.25");
+  CHECK(c.w_geo == 0.25);
+  CHECK_THROWS_WITH(c.set("w_sky", "1"), Catch::Contains("w_sky"));
+}
