@@ -1,0 +1,27 @@
+// The C++ example of README.md, built and run by ctest (example_readme) so that it stays true.
+#include <coprou/coprou.hpp>
+#include <iostream>
+
+int main(int argc, char** argv) {
+  const std::string dir = argc > 1 ? argv[1] : "../shared/parity/loss-coprou-official-s1/inputs";
+  auto load4 = [&](const char* name) { return coprou::read_npy_tensor<double, 4>(dir + "/" + name + ".npy"); };
+  auto load2 = [&](const char* name) { return coprou::read_npy_tensor<double, 2>(dir + "/" + name + ".npy"); };
+  // --- README snippet begins ---
+  coprou::Tensor4<double> tgt = load4("tgt_img"), ref = load4("ref_img_0"), depth = load4("tgt_depth"),
+                          sigma = load4("tgt_sigma"), ref_depth = load4("ref_depth_0"), ref_sigma = load4("ref_sigma_0");
+  coprou::Tensor2<double> pose = load2("pose_0"), pose_inv = load2("pose_inv_0");
+  coprou::Tensor3<double> K = coprou::read_npy_tensor<double, 3>(dir + "/intrinsics.npy");
+
+  coprou::Objective<double> objective(coprou::LossConfig::preset_config("coprou-official"));
+  coprou::ObjectiveInputs<double> in{&tgt, &K, &depth, &sigma, {&ref}, {&ref_depth}, {&ref_sigma}, {&pose}, {&pose_inv}};
+  coprou::LossValues v = objective.forward(in);
+
+  coprou::Tensor4<double> d_depth(depth.dimensions());
+  d_depth.setZero();                      // backward accumulates: zero first
+  coprou::ObjectiveGrads<double> grads;
+  grads.tgt_depth = &d_depth;             // ask only for what you need
+  objective.backward(grads);
+  std::cout << "total " << v.total << ", |d total/d depth|_max " << d_depth.abs().maximum() << "\n";
+  // --- README snippet ends ---
+  return v.total == v.total ? 0 : 1;
+}

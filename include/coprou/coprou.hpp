@@ -1,0 +1,20 @@
+// Umbrella header: everything of the library that needs no optional dependency.
+#pragma once
+
+#include "coprou/core/error.hpp"
+#include "coprou/core/npy.hpp"
+#include "coprou/core/parallel.hpp"
+#include "coprou/core/rng.hpp"
+#include "coprou/core/tensor.hpp"
+#include "coprou/geometry/camera.hpp"
+#include "coprou/geometry/pose.hpp"
+#include "coprou/geometry/warp.hpp"
+#include "coprou/loss/config.hpp"
+#include "coprou/loss/geometry.hpp"
+#include "coprou/loss/masks.hpp"
+#include "coprou/loss/objective.hpp"
+#include "coprou/loss/pairwise.hpp"
+#include "coprou/loss/photometric.hpp"
+#include "coprou/loss/smoothness.hpp"
+#include "coprou/loss/ssim.hpp"
+#include "coprou/testing/gradcheck.hpp"
