@@ -486,8 +486,8 @@ TEST_CASE("pose files: malformed input gives one line naming file and line", "[p
     INFO("file text: " << c.first);
     CHECK_THROWS_WITH(read_pose_file(tmp_path("bad.txt")), Catch::Contains(c.second));
   }
-  // Tabs, several spaces, CRLF and trailing blank lines are fine (the reference would stop).
-  write_text(tmp_path("ok.txt"), "1\t0 0  0 0 1 0 0 0 0 1 0\r\n" + id + "\n\n");
+  // Comments, tabs, several spaces, CRLF, trailing blank lines are fine (the reference would stop).
+  write_text(tmp_path("ok.txt"), "# a comment\n1\t0 0  0 0 1 0 0 0 0 1 0\r\n" + id + "\n\n");
   CHECK(read_kitti_poses(tmp_path("ok.txt")).size() == 2);
   write_text(tmp_path("bad.tum"), "# t x y z qx qy qz qw\n0.0 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0\n");
   CHECK_THROWS_WITH(read_tum_poses(tmp_path("bad.tum")), Catch::Contains("bad.tum:3: expected 8 numbers"));
@@ -495,6 +495,9 @@ TEST_CASE("pose files: malformed input gives one line naming file and line", "[p
   CHECK_THROWS_WITH(read_tum_poses(tmp_path("bad.tum")), Catch::Contains("bad.tum:2: timestamp"));
   write_text(tmp_path("bad.tum"), "0.0 0 0 0 0 0 0 0\n");
   CHECK_THROWS_WITH(read_tum_poses(tmp_path("bad.tum")), Catch::Contains("bad.tum:1: zero quaternion"));
+  write_text(tmp_path("gt_gap.txt"), "0 " + id + "2 " + id);
+  CHECK_THROWS_WITH(evaluate_files(tmp_path("gt_gap.txt"), tmp_path("gt_gap.txt")),
+                    Catch::Contains("gt_gap.txt:2: the ground truth skips from frame 0 to 2"));
   // A predicted frame the ground truth does not have.
   write_text(tmp_path("gt3.txt"), id + id + id);
   write_text(tmp_path("pred13.txt"), "0 " + id + "7 " + id);

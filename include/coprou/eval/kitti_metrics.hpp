@@ -76,7 +76,12 @@ inline TrajectoryPair pair_trajectories(const PoseFile& gt, const PoseFile& pred
   pair.pred_frames.resize(pred.size());
   const bool by_time = gt.format == PoseFormat::tum || pred.format == PoseFormat::tum;
   if (!by_time) {
-    // GT frame numbers → positions (a 12-column GT has frame i at position i).
+    // Segments start every 10th GT pose and RPE uses consecutive poses, so the GT must not skip
+    // frames. GT frame numbers → positions (a 12-column GT has frame i at position i).
+    for (size_t i = 1; i < gt.size(); ++i)
+      if (gt.frames[i] != gt.frames[i - 1] + 1)
+        fail(gt.path, ":", gt.lines[i], ": the ground truth skips from frame ", gt.frames[i - 1], " to ",
+             gt.frames[i], " (it must list every frame)");
     std::map<long long, size_t> position;
     for (size_t i = 0; i < gt.size(); ++i) position[gt.frames[i]] = i;
     for (size_t j = 0; j < pred.size(); ++j) {

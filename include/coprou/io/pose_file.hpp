@@ -3,7 +3,8 @@
 // KITTI: one pose per line, the top three rows of the 4x4 camera-to-world matrix, row-major,
 //   `r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz` (12 numbers; line n, 0-based, is frame n), or
 //   13 numbers whose first is the 0-based frame index (ORB-SLAM2 style, frames may start late).
-// TUM:   `timestamp tx ty tz qx qy qz qw` (8 numbers; `#` starts a comment line).
+// TUM:   `timestamp tx ty tz qx qy qz qw` (8 numbers).
+// In both, a line whose first token starts with `#` is a comment.
 //
 // The reader is stricter than the reference tool in what it refuses (it never truncates a 16-number
 // line to 12, never accepts NaN/Inf) and more lenient in what it accepts (any run of spaces or tabs,
@@ -82,7 +83,7 @@ struct NumberedLine {
   std::vector<std::string> tokens;
 };
 
-inline std::vector<NumberedLine> pose_file_lines(const std::string& path, bool allow_comments) {
+inline std::vector<NumberedLine> pose_file_lines(const std::string& path) {
   const std::string text = read_file_text(path);
   std::vector<NumberedLine> out;
   int line_no = 0, first_blank = 0;
@@ -94,7 +95,7 @@ inline std::vector<NumberedLine> pose_file_lines(const std::string& path, bool a
     pos = nl + 1;
     ++line_no;
     std::vector<std::string> tokens = split_blanks(line);
-    if (allow_comments && !tokens.empty() && tokens[0][0] == '#') continue;
+    if (!tokens.empty() && tokens[0][0] == '#') continue;
     if (tokens.empty()) {
       if (!first_blank) first_blank = line_no;
       continue;
@@ -111,11 +112,11 @@ inline std::vector<NumberedLine> pose_file_lines(const std::string& path, bool a
 /// Reads a KITTI pose file (12 numbers a line, or 13 with a leading frame index). Frame indices
 /// of a 13-column file must be non-negative integers that strictly increase; a file is either
 /// all 12-column or all 13-column.
-inline PoseFile read_kitti_poses(const std::string& path) {
+namespace detail {
+inline PoseFile kitti_from_lines(const std::string& path, const std::vector<NumberedLine>& lines) {
   PoseFile f;
   f.path = path;
   f.format = PoseFormat::kitti;
-  const auto lines = detail::pose_file_lines(path, false);
   f.indexed = lines.front().tokens.size() == 13;
   for (const auto& nl : lines) {
     const size_t n = nl.tokens.size();
@@ -144,14 +145,19 @@ inline PoseFile read_kitti_poses(const std::string& path) {
   }
   return f;
 }
+}  // namespace detail
+
+inline PoseFile read_kitti_poses(const std::string& path) {
+  return detail::kitti_from_lines(path, detail::pose_file_lines(path));
+}
 
 /// Reads a TUM trajectory (`t tx ty tz qx qy qz qw`). Timestamps must strictly increase and the
 /// quaternion must be non-zero (it is normalised).
-inline PoseFile read_tum_poses(const std::string& path) {
+namespace detail {
+inline PoseFile tum_from_lines(const std::string& path, const std::vector<NumberedLine>& lines) {
   PoseFile f;
   f.path = path;
   f.format = PoseFormat::tum;
-  const auto lines = detail::pose_file_lines(path, true);
   for (const auto& nl : lines) {
     if (nl.tokens.size() != 8)
       fail(path, ":", nl.line, ": expected 8 numbers (TUM: t tx ty tz qx qy qz qw), got ", nl.tokens.size());
@@ -173,20 +179,25 @@ inline PoseFile read_tum_poses(const std::string& path) {
   }
   return f;
 }
+}  // namespace detail
+
+inline PoseFile read_tum_poses(const std::string& path) {
+  return detail::tum_from_lines(path, detail::pose_file_lines(path));
+}
 
 /// Reads either format; `automatic` decides by the first pose line: 8 numbers → TUM,
 /// otherwise KITTI (which then reports a wrong column count itself).
 inline PoseFile read_pose_file(const std::string& path, PoseFormat format = PoseFormat::automatic) {
   if (format == PoseFormat::kitti) return read_kitti_poses(path);
   if (format == PoseFormat::tum) return read_tum_poses(path);
-  const auto lines = detail::pose_file_lines(path, true);
-  return lines.front().tokens.size() == 8 ? read_tum_poses(path) : read_kitti_poses(path);
+  const auto lines = detail::pose_file_lines(path);
+  return lines.front().tokens.size() == 8 ? detail::tum_from_lines(path, lines) : detail::kitti_from_lines(path, lines);
 }
 
 /// One number per line (KITTI `times.txt`), e.g. the timestamps of a KITTI ground truth.
 inline std::vector<double> read_timestamps(const std::string& path) {
   std::vector<double> t;
-  for (const auto& nl : detail::pose_file_lines(path, true)) {
+  for (const auto& nl : detail::pose_file_lines(path)) {
     if (nl.tokens.size() != 1) fail(path, ":", nl.line, ": expected one timestamp, got ", nl.tokens.size(), " numbers");
     t.push_back(detail::parse_pose_number(nl.tokens[0], path, nl.line));
   }
