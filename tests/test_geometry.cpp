@@ -118,16 +118,21 @@ WarpSetup warp_setup(double fx, double tx) {
   s.K(0, 2, 2) = 1;
   return s;
 }
+/// Warps s.src with the exact convention; returns the sampled map, fills the cache.
+Tensor4<double> warp_exact(const WarpSetup& s, WarpCache<double>& c) {
+  WarpOptions o;
+  o.sampling = Sampling::exact;
+  warp_forward(s.depth, s.pose, s.K, o, c);
+  Tensor4<double> out;
+  sample_forward(s.src, c, out);
+  return out;
+}
 }  // namespace
 
 TEST_CASE("zero pose warps to the identity (exact sampling)", "[warp]") {
   WarpSetup s = warp_setup(8.0, 0.0);
-  WarpOptions o;
-  o.sampling = Sampling::exact;
   WarpCache<double> c;
-  warp_forward(s.depth, s.pose, s.K, o, c);
-  Tensor4<double> out;
-  sample_forward(s.src, c, out);
+  const Tensor4<double> out = warp_exact(s, c);
   for (Index ch = 0; ch < 2; ++ch)
     for (Index y = 1; y < 7; ++y)
       for (Index x = 1; x < 9; ++x) {
@@ -148,12 +153,8 @@ TEST_CASE("official sampling reads at u·W/(W−1) − ½ (the released mismatch
 TEST_CASE("an integer translation warps to a shift, and pixels beyond the edge are invalid", "[warp]") {
   // u = x + fx·tx/D: with fx = 8, D = 4, tx = 1 the shift is exactly 2 pixels.
   WarpSetup s = warp_setup(8.0, 1.0);
-  WarpOptions o;
-  o.sampling = Sampling::exact;
   WarpCache<double> c;
-  warp_forward(s.depth, s.pose, s.K, o, c);
-  Tensor4<double> out;
-  sample_forward(s.src, c, out);
+  const Tensor4<double> out = warp_exact(s, c);
   for (Index y = 0; y < 8; ++y)
     for (Index x = 0; x < 10; ++x) {
       if (x + 2 <= 9) {

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "coprou/core/error.hpp"
+#include "coprou/core/parse.hpp"
 
 namespace coprou {
 namespace cli {
@@ -71,26 +72,10 @@ class Args {
     return parse_double(key, values_.at(key));
   }
   long long parse_int(const std::string& key, const std::string& s) const {
-    size_t used = 0;
-    long long v = 0;
-    try {
-      v = std::stoll(s, &used);
-    } catch (...) {
-      used = 0;
-    }
-    if (used == 0 || used != s.size()) fail(command_, ": --", key, " expects an integer, got '", s, "'");
-    return v;
+    return parse_integer(s, command_ + ": --" + key);
   }
   double parse_double(const std::string& key, const std::string& s) const {
-    size_t used = 0;
-    double v = 0;
-    try {
-      v = std::stod(s, &used);
-    } catch (...) {
-      used = 0;
-    }
-    if (used == 0 || used != s.size()) fail(command_, ": --", key, " expects a number, got '", s, "'");
-    return v;
+    return parse_number(s, command_ + ": --" + key);
   }
 
  private:

@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "coprou/core/error.hpp"
+#include "coprou/core/parse.hpp"
 #include "coprou/geometry/warp.hpp"
 #include "coprou/loss/masks.hpp"
 #include "coprou/loss/photometric.hpp"
@@ -96,17 +97,7 @@ struct LossConfig {
   /// with_ssim, masked_mean, fraction_threshold, count_threshold, alpha, ssim_c1, ssim_c2,
   /// w_photo, w_geo, w_smooth, min_depth.
   void set(const std::string& key, const std::string& value) {
-    auto number = [&](double& dst) {
-      size_t used = 0;
-      double v = 0;
-      try {
-        v = std::stod(value, &used);
-      } catch (...) {
-        used = 0;
-      }
-      check(used == value.size() && used > 0 && std::isfinite(v), "loss option ", key, ": expected a number, got '", value, "'");
-      dst = v;
-    };
+    auto number = [&](double& dst) { dst = parse_number(value, "loss option " + key); };
     auto boolean = [&](bool& dst) {
       if (value == "on" || value == "true" || value == "1") dst = true;
       else if (value == "off" || value == "false" || value == "0") dst = false;
