@@ -382,3 +382,60 @@ TEST_CASE("presets and switches", "[config][errors]") {
   CHECK(c.w_geo == 0.25);
   CHECK_THROWS_WITH(c.set("w_sky", "1"), Catch::Contains("w_sky"));
 }
+
+TEST_CASE("pyramid: 2x2 area means, their adjoint, and pixel-centre-exact intrinsics", "[pyramid][gradcheck]") {
+  Tensor4<double> x = random_tensor(50, 2, 3, 6, 9, -1, 1), y;
+  area_downsample2_forward(x, y);
+  REQUIRE(y.dimension(2) == 3);
+  REQUIRE(y.dimension(3) == 4);  // the odd last column is dropped
+  CHECK(y(1, 2, 1, 3) == Approx((x(1, 2, 2, 6) + x(1, 2, 2, 7) + x(1, 2, 3, 6) + x(1, 2, 3, 7)) / 4));
+  auto f = [&](double* o) {
+    area_downsample2_forward(x, y);
+    std::copy(y.data(), y.data() + y.size(), o);
+  };
+  REQUIRE_GRAD_OK(check_map_op("area downsample", x, 2 * 3 * 3 * 4, f, [&](const double* w, Tensor4<double>& g) {
+    Tensor4<double> d(2, 3, 3, 4);
+    std::copy(w, w + d.size(), d.data());
+    area_downsample2_backward(d, g);
+  }));
+  // A 3-D point seen at fine pixel u is seen at coarse pixel (u − ½)/2.
+  Tensor3<double> K(1, 3, 3), Kc;
+  K.setValues({{{100.0, 0.0, 61.3}, {0.0, 90.0, 40.7}, {0.0, 0.0, 1.0}}});
+  pyramid_intrinsics(K, Kc);
+  const Vec3<double> X(0.7, -0.3, 5.0);
+  const double u = (K(0, 0, 0) * X.x() + K(0, 0, 2) * X.z()) / X.z();
+  const double uc = (Kc(0, 0, 0) * X.x() + Kc(0, 0, 2) * X.z()) / X.z();
+  CHECK(uc == Approx((u - 0.5) / 2));
+  Tensor4<double> tiny(1, 1, 3, 3);
+  CHECK_THROWS_WITH(area_downsample2_forward(tiny, y), Catch::Contains("too small"));
+}
+
+TEST_CASE("objective gradient with a 3-level pyramid (coprou-official)", "[objective][pyramid][gradcheck]") {
+  LossConfig cfg = LossConfig::preset_config("coprou-official");
+  cfg.masked_mean.rule = MaskedMeanRule::plain;
+  auto d = fixtures::random_inputs(60, 1, 16, 20);
+  Objective<double> single(cfg);
+  const double total1 = single.forward(d.inputs()).total;
+  cfg.set("scales", "3");
+  Objective<double> objective(cfg);
+  const LossValues v = objective.forward(d.inputs());
+  CHECK(v.total != Approx(total1));  // the coarse levels contribute
+  auto g = d.zero_grads(true);
+  objective.backward(g);
+  objective.freeze_constant_weights();
+  auto total = [&] { return objective.forward(d.inputs()).total; };
+  testing::GradCheckOptions opts;
+  opts.tolerance = 1e-4;  // see check_preset
+  opts.step = 1e-5;
+  auto rd = testing::check_gradient("pyramid d/d tgt_depth", d.tgt_depth.data(), d.tgt_depth.size(), d.d_tgt_depth.data(), total, opts);
+  INFO(rd.str());
+  CHECK(rd.ok);
+  auto rs = testing::check_gradient("pyramid d/d ref_sigma_0", d.ref_sigma[0].data(), d.ref_sigma[0].size(),
+                                    d.d_ref_sigma[0].data(), total, opts);
+  INFO(rs.str());
+  CHECK(rs.ok);
+  opts.step = 1e-7;
+  auto rp = testing::check_gradient("pyramid d/d pose_1", d.pose[1].data(), d.pose[1].size(), d.d_pose[1].data(), total, opts);
+  INFO(rp.str());
+  CHECK(rp.ok);
+}

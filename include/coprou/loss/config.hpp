@@ -58,6 +58,7 @@ struct LossConfig {
   MaskedMeanOptions masked_mean;
   double w_photo = 1.0, w_geo = 0.6, w_smooth = 0.1;
   double smooth_eps = 1e-7;
+  int scales = 1;  ///< pyramid levels: the objective at 1, ½, ¼ … resolution, averaged (loss/pyramid.hpp)
 
   static std::vector<std::string> preset_names() {
     return {"coprou-official", "coprou-paper", "single-uncertainty", "sc-depth"};
@@ -95,7 +96,7 @@ struct LossConfig {
   /// Sets one switch by name (the tool's options and the trainer's config use the same keys):
   /// sampling, rotation, uncertainty, geometry_weighting, self_mask, auto_mask, clamp_l1,
   /// with_ssim, masked_mean, fraction_threshold, count_threshold, alpha, ssim_c1, ssim_c2,
-  /// w_photo, w_geo, w_smooth, min_depth.
+  /// w_photo, w_geo, w_smooth, min_depth, scales.
   void set(const std::string& key, const std::string& value) {
     auto number = [&](double& dst) { dst = parse_number(value, "loss option " + key); };
     auto boolean = [&](bool& dst) {
@@ -121,13 +122,18 @@ struct LossConfig {
     else if (key == "w_geo") number(w_geo);
     else if (key == "w_smooth") number(w_smooth);
     else if (key == "min_depth") number(warp.min_depth);
+    else if (key == "scales") {
+      const long long n = parse_integer(value, "loss option scales");
+      check(n >= 1 && n <= 6, "loss option scales: expected 1 to 6 levels, got ", n);
+      scales = static_cast<int>(n);
+    }
     else fail("unknown loss option '", key, "'");
   }
 
   static std::vector<std::string> option_names() {
     return {"sampling", "rotation", "uncertainty", "geometry_weighting", "self_mask", "auto_mask",
             "clamp_l1", "with_ssim", "masked_mean", "fraction_threshold", "count_threshold", "alpha",
-            "ssim_c1", "ssim_c2", "w_photo", "w_geo", "w_smooth", "min_depth"};
+            "ssim_c1", "ssim_c2", "w_photo", "w_geo", "w_smooth", "min_depth", "scales"};
   }
 };
 

@@ -3,18 +3,23 @@
 //   smoothness  = s(D_t, I_t) + Σ_k s(D_k, I_k),
 //   total       = w_p·photometric + w_s·smoothness + w_g·geometry.
 // Terms are summed in the released order: (k=0 fwd, k=0 bwd), (k=1 fwd, k=1 bwd), …
+// With `scales` = S > 1 the same objective also runs on S − 1 coarser levels of an image pyramid
+// (loss/pyramid.hpp) and every value is the mean over the levels; the terms and smoothness
+// reported in LossValues are those of the finest level.
 //
 //   coprou::Objective<double> objective(coprou::LossConfig::preset_config("coprou-official"));
 //   coprou::LossValues v = objective.forward(inputs);   // inputs must outlive backward()
 //   objective.backward(grads);                           // accumulates d total / d input
 #pragma once
 
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "coprou/core/error.hpp"
 #include "coprou/loss/config.hpp"
 #include "coprou/loss/pairwise.hpp"
+#include "coprou/loss/pyramid.hpp"
 #include "coprou/loss/smoothness.hpp"
 
 namespace coprou {
@@ -53,10 +58,103 @@ struct LossValues {
 template <typename T>
 class Objective {
  public:
-  explicit Objective(LossConfig config) : cfg_(std::move(config)) {}
+  explicit Objective(LossConfig config) : cfg_(std::move(config)) {
+    check(cfg_.scales >= 1, "loss: scales must be at least 1");
+  }
   const LossConfig& config() const { return cfg_; }
 
   LossValues forward(const ObjectiveInputs<T>& in) {
+    LossValues v = forward_level(in);
+    if (cfg_.scales == 1) return v;
+    build_coarser_level(in);
+    const LossValues c = coarser_->forward(coarser_data_.inputs);
+    const double S = cfg_.scales, wf = 1.0 / S, wc = (S - 1.0) / S;  // c is already a mean over S−1 levels
+    v.photometric = wf * v.photometric + wc * c.photometric;
+    v.geometry = wf * v.geometry + wc * c.geometry;
+    v.smoothness = wf * v.smoothness + wc * c.smoothness;
+    v.total = wf * v.total + wc * c.total;
+    return v;
+  }
+
+  /// Accumulates d_total · ∂total/∂input into `g` (the forward's inputs must still be alive).
+  void backward(const ObjectiveGrads<T>& g, double d_total = 1.0) {
+    const double S = cfg_.scales;
+    backward_level(g, d_total / S);
+    if (cfg_.scales == 1) return;
+    // The coarser level's gradients w.r.t. its (downsampled) maps, then back through the 2×2 means.
+    CoarserLevel& c = coarser_data_;
+    ObjectiveGrads<T> cg;
+    auto zero_like = [](Tensor4<T>& d, const Tensor4<T>& like) { resize_zero(d, dims_of(like)); };
+    const size_t K = in_.ref_imgs.size();
+    if (g.tgt_depth) zero_like(c.d_tgt_depth, c.tgt_depth), cg.tgt_depth = &c.d_tgt_depth;
+    if (g.tgt_sigma && cfg_.uses_sigma()) zero_like(c.d_tgt_sigma, c.tgt_sigma), cg.tgt_sigma = &c.d_tgt_sigma;
+    c.d_ref_depth.resize(K);
+    c.d_ref_sigma.resize(K);
+    for (size_t k = 0; k < K; ++k) {
+      Tensor4<T>* dd = at(g.ref_depths, k);
+      Tensor4<T>* ds = cfg_.uses_sigma() ? at(g.ref_sigmas, k) : nullptr;
+      if (dd) zero_like(c.d_ref_depth[k], c.ref_depth[k]);
+      if (ds) zero_like(c.d_ref_sigma[k], c.ref_sigma[k]);
+      cg.ref_depths.push_back(dd ? &c.d_ref_depth[k] : nullptr);
+      cg.ref_sigmas.push_back(ds ? &c.d_ref_sigma[k] : nullptr);
+      cg.poses.push_back(at(g.poses, k));  // poses are shared by every level
+      cg.poses_inv.push_back(at(g.poses_inv, k));
+    }
+    coarser_->backward(cg, d_total * (S - 1.0) / S);
+    if (cg.tgt_depth) area_downsample2_backward(c.d_tgt_depth, *g.tgt_depth);
+    if (cg.tgt_sigma) area_downsample2_backward(c.d_tgt_sigma, *g.tgt_sigma);
+    for (size_t k = 0; k < K; ++k) {
+      if (cg.ref_depths[k]) area_downsample2_backward(c.d_ref_depth[k], *g.ref_depths[k]);
+      if (cg.ref_sigmas[k]) area_downsample2_backward(c.d_ref_sigma[k], *g.ref_sigmas[k]);
+    }
+  }
+
+ private:
+  /// The next coarser level: its downsampled inputs and its gradients (owned, reused).
+  struct CoarserLevel {
+    Tensor4<T> tgt_img, tgt_depth, tgt_sigma, d_tgt_depth, d_tgt_sigma;
+    Tensor3<T> K;
+    std::vector<Tensor4<T>> ref_img, ref_depth, ref_sigma, d_ref_depth, d_ref_sigma;
+    ObjectiveInputs<T> inputs;
+  };
+
+  void build_coarser_level(const ObjectiveInputs<T>& in) {
+    if (!coarser_) {
+      LossConfig c = cfg_;
+      c.scales = cfg_.scales - 1;
+      coarser_.reset(new Objective<T>(c));
+    }
+    CoarserLevel& c = coarser_data_;
+    const size_t K = in.ref_imgs.size();
+    area_downsample2_forward(*in.tgt_img, c.tgt_img);
+    area_downsample2_forward(*in.tgt_depth, c.tgt_depth);
+    pyramid_intrinsics(*in.intrinsics, c.K);
+    c.ref_img.resize(K);
+    c.ref_depth.resize(K);
+    c.ref_sigma.resize(K);
+    c.inputs = ObjectiveInputs<T>();
+    c.inputs.tgt_img = &c.tgt_img;
+    c.inputs.tgt_depth = &c.tgt_depth;
+    c.inputs.intrinsics = &c.K;
+    if (in.tgt_sigma) {
+      area_downsample2_forward(*in.tgt_sigma, c.tgt_sigma);
+      c.inputs.tgt_sigma = &c.tgt_sigma;
+    }
+    for (size_t k = 0; k < K; ++k) {
+      area_downsample2_forward(*in.ref_imgs[k], c.ref_img[k]);
+      area_downsample2_forward(*in.ref_depths[k], c.ref_depth[k]);
+      c.inputs.ref_imgs.push_back(&c.ref_img[k]);
+      c.inputs.ref_depths.push_back(&c.ref_depth[k]);
+      if (k < in.ref_sigmas.size() && in.ref_sigmas[k]) {
+        area_downsample2_forward(*in.ref_sigmas[k], c.ref_sigma[k]);
+        c.inputs.ref_sigmas.push_back(&c.ref_sigma[k]);
+      }
+      c.inputs.poses.push_back(in.poses[k]);
+      c.inputs.poses_inv.push_back(in.poses_inv[k]);
+    }
+  }
+
+  LossValues forward_level(const ObjectiveInputs<T>& in) {
     validate(in);
     in_ = in;
     const size_t K = in.ref_imgs.size();
@@ -93,8 +191,7 @@ class Objective {
     return v;
   }
 
-  /// Accumulates d_total · ∂total/∂input into `g` (the forward's inputs must still be alive).
-  void backward(const ObjectiveGrads<T>& g, double d_total = 1.0) {
+  void backward_level(const ObjectiveGrads<T>& g, double d_total) {
     const size_t K = in_.ref_imgs.size();
     check(!terms_.empty() || K == 0, "Objective::backward called before forward");
     for (size_t k = 0; k < K; ++k)
@@ -115,15 +212,19 @@ class Objective {
       if (Tensor4<T>* d = at(g.ref_depths, k)) smoothness_backward(*in_.ref_depths[k], smooth_[k + 1], ds, *d, cfg_.smooth_eps);
   }
 
+
+ public:
   const PairwiseTerm<T>& term(size_t i) const { return terms_.at(i); }
 
   /// Holds the stop-gradient weights of every term at their current values (call after a
   /// forward); later forwards reuse them. For finite-difference checks of whole presets.
   void freeze_constant_weights() {
     for (auto& t : terms_) t.freeze();
+    if (coarser_) coarser_->freeze_constant_weights();
   }
   void unfreeze_constant_weights() {
     for (auto& t : terms_) t.unfreeze();
+    if (coarser_) coarser_->unfreeze_constant_weights();
   }
 
  private:
@@ -169,6 +270,8 @@ class Objective {
   std::vector<PairwiseTerm<T>> terms_;
   std::vector<PairwiseInputs<T>> term_inputs_;
   std::vector<SmoothnessCache<T>> smooth_;
+  std::unique_ptr<Objective<T>> coarser_;  ///< the pyramid's next level (scales > 1)
+  CoarserLevel coarser_data_;
 };
 
 }  // namespace coprou
