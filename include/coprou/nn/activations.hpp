@@ -74,6 +74,27 @@ void elu_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& d
 }
 
 template <typename T, int R>
+void elu_inplace(Tensor<T, R>& x) {
+  T* a = x.data();
+  detail::elementwise<T>(x.size(), [&](Index i) { a[i] = a[i] > T(0) ? a[i] : std::expm1(a[i]); });
+}
+/// dy ← dy·ELU'(x) in place, from the output y.
+template <typename T, int R>
+void elu_mask_inplace(const Tensor<T, R>& y, Tensor<T, R>& dy) {
+  const T* o = y.data();
+  T* g = dy.data();
+  detail::elementwise<T>(y.size(), [&](Index i) {
+    if (!(o[i] > T(0))) g[i] *= o[i] + T(1);
+  });
+}
+
+template <typename T, int R>
+void sigmoid_inplace(Tensor<T, R>& x) {
+  T* a = x.data();
+  detail::elementwise<T>(x.size(), [&](Index i) { a[i] = T(1) / (T(1) + std::exp(-a[i])); });
+}
+
+template <typename T, int R>
 void sigmoid_forward(const Tensor<T, R>& x, Tensor<T, R>& y) {
   ensure_dims(y, dims_of(x));
   const T* a = x.data();

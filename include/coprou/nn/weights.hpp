@@ -58,6 +58,21 @@ void load_weights(Module& module, const std::string& path, const LoadOptions& op
   load_weights<T>(module, read_safetensors(path), opts);
 }
 
+/// The width multiplier of a ResNet-18 encoder in a weights file (stem channels / 64).
+inline double infer_resnet_width(const SafeTensorsFile& file, const std::string& prefix = "encoder.encoder.") {
+  const StTensorInfo& t = file.get(prefix + "conv1.weight");
+  if (t.shape.size() != 4) fail(file.path, ": tensor '", t.name, "' is not 4-D");
+  return double(t.shape[0]) / 64.0;
+}
+
+/// The number of DepthNet output scales in a weights file (dispconvs decoder.decoder.10 … 13).
+inline int infer_depthnet_scales(const SafeTensorsFile& file) {
+  int n = 0;
+  while (n < 4 && file.find("decoder.decoder." + std::to_string(10 + n) + ".conv.weight")) ++n;
+  if (n == 0) fail(file.path, ": no DepthNet output conv 'decoder.decoder.10.conv.weight'");
+  return n;
+}
+
 /// Writes parameters and buffers as `dtype` (F32 or F64) and counters as I64, in visit order.
 template <typename T, typename Module>
 void save_weights(Module& module, const std::string& path, StDtype dtype = StDtype::F32,

@@ -1,0 +1,366 @@
+// Whole networks: end-to-end double gradient checks of a tiny PoseNet and a tiny DepthNet
+// (width 1/16, BatchNorm in training mode; inputs and every parameter tensor), gradient
+// accumulation over several calls with their own caches, state-dict names, and weights
+// round-tripping through safetensors.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <set>
+#include <string>
+#include <vector>
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+#include "coprou/core/rng.hpp"
+#include "coprou/nn/depthnet.hpp"
+#include "coprou/nn/posenet.hpp"
+#include "coprou/nn/weights.hpp"
+#include "coprou/testing/gradcheck.hpp"
+
+using namespace coprou;
+using coprou::testing::check_vjp;
+using coprou::testing::GradCheckOptions;
+
+namespace {
+template <typename Module, typename T = double>
+void init_params(Module& m, uint64_t seed) {
+  Rng rng(seed);
+  m.visit("", nn::ParamVisitor<T>([&](nn::ParamRef<T>& r) {
+    if (r.kind == nn::ParamKind::counter) {
+      *r.count = static_cast<int64_t>(rng.below(1000));
+      return;
+    }
+    const bool bn = r.shape.size() == 1;
+    const double fan = r.shape.size() == 4 ? double(r.shape[1] * r.shape[2] * r.shape[3]) : 1.0;
+    for (int64_t i = 0; i < r.size; ++i) {
+      if (!bn)
+        r.value[i] = T(rng.uniform(-1, 1) * std::sqrt(3.0 / fan));
+      else if (r.name.find("running_var") != std::string::npos || r.name.find("weight") != std::string::npos)
+        r.value[i] = T(rng.uniform(0.5, 1.5));
+      else
+        r.value[i] = T(rng.uniform(-0.2, 0.2));
+    }
+  }));
+}
+template <typename Module>
+std::vector<nn::ParamRef<double>> trainable(Module& m) {
+  std::vector<nn::ParamRef<double>> out;
+  m.visit("", nn::ParamVisitor<double>([&](nn::ParamRef<double>& r) {
+    if (r.kind == nn::ParamKind::parameter) out.push_back(r);
+  }));
+  return out;
+}
+// The gradient checks run single-threaded: on a shared 2-core machine every OpenMP barrier of a
+// thousand tiny forwards can wait a whole time slice. The threaded paths are compared with the
+// single-threaded ones in "forward and backward agree across thread counts" below.
+void single_thread() {
+#ifdef _OPENMP
+  omp_set_num_threads(1);
+#endif
+}
+std::string tmp_path(const std::string& name) { return std::string(COPROU_BINARY_DIR) + "/" + name; }
+}  // namespace
+
+TEST_CASE("tiny PoseNet end to end: input and parameter gradients (training BN)", "[nn][posenet]") {
+  // 128x64 keeps the function smooth at the difference step: with a 1x2 or 2x2 layer4 the
+  // training-mode BatchNorm over 4-8 values makes it visibly kinked at h = 1e-6.
+  single_thread();
+  nn::PoseNet<double> net(1.0 / 16);
+  REQUIRE(net.encoder.num_ch[4] == 32);
+  init_params(net, 1);
+  net.set_training(true);
+  Tensor4<double> x(2, 6, 128, 64), dx;
+  Rng rng(2);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = rng.uniform(-2, 2);
+  nn::PoseNetCache<double> cache;
+  Tensor2<double> dpose(2, 6);
+  auto forward = [&](double* y) {
+    const auto& p = net.forward(x, cache);
+    std::copy(p.data(), p.data() + 12, y);
+  };
+  GradCheckOptions o;
+  o.tolerance = 1e-4;
+  o.max_elements = 40;
+  {
+    const auto r = check_vjp("posenet dx", x.data(), x.size(), 12, forward,
+                             [&](const double* w, double* g) {
+                               std::copy(w, w + 12, dpose.data());
+                               nn::zero_dims(dx, dims_of(x));
+                               net.backward(x, dpose, &dx, cache);
+                               std::copy(dx.data(), dx.data() + dx.size(), g);
+                             }, o);
+    INFO(r.str());
+    if (std::getenv("COPROU_VERBOSE")) std::printf("%s\n", r.str().c_str());
+    CHECK(r.ok);
+  }
+  o.max_elements = 4;
+  for (auto& p : trainable(net)) {
+    const auto r = check_vjp("posenet d" + p.name, p.value, p.size, 12, forward,
+                             [&](const double* w, double* g) {
+                               std::copy(w, w + 12, dpose.data());
+                               nn::zero_grad<double>(net);
+                               net.backward(x, dpose, nullptr, cache);
+                               std::copy(p.grad, p.grad + p.size, g);
+                             }, o);
+    INFO(r.str());
+    if (std::getenv("COPROU_VERBOSE")) std::printf("%s\n", r.str().c_str());
+    CHECK(r.ok);
+  }
+}
+
+TEST_CASE("parameter gradients accumulate over calls with separate caches", "[nn][posenet]") {
+  single_thread();
+  nn::PoseNet<double> net(1.0 / 16);
+  init_params(net, 3);
+  net.set_training(true);
+  Tensor4<double> a(2, 6, 64, 32), b(2, 6, 64, 32);
+  Rng rng(4);
+  for (Index i = 0; i < a.size(); ++i) {
+    a.data()[i] = rng.uniform(-1, 1);
+    b.data()[i] = rng.uniform(-1, 1);
+  }
+  Tensor2<double> d(2, 6);
+  d.setConstant(1.0);
+  nn::PoseNetCache<double> ca, cb;
+  auto grads = [&]() {
+    std::vector<double> g;
+    for (auto& p : trainable(net)) g.insert(g.end(), p.grad, p.grad + p.size);
+    return g;
+  };
+  nn::zero_grad<double>(net);
+  net.forward(a, ca);
+  net.backward(a, d, nullptr, ca);
+  const auto ga = grads();
+  nn::zero_grad<double>(net);
+  net.forward(b, cb);
+  net.backward(b, d, nullptr, cb);
+  const auto gb = grads();
+  // Both forwards first, then both backwards: each cache keeps its own activations.
+  nn::zero_grad<double>(net);
+  net.forward(a, ca);
+  net.forward(b, cb);
+  net.backward(b, d, nullptr, cb);
+  net.backward(a, d, nullptr, ca);
+  const auto gab = grads();
+  double worst = 0;
+  for (size_t i = 0; i < gab.size(); ++i) worst = std::max(worst, std::abs(gab[i] - ga[i] - gb[i]));
+  CHECK(worst < 1e-12);
+}
+
+TEST_CASE("tiny DepthNet end to end: input and parameter gradients, two scales", "[nn][depthnet]") {
+  single_thread();
+  nn::DepthNet<double> net(1.0 / 16, 2);
+  init_params(net, 5);
+  net.set_training(true);
+  Tensor4<double> x(2, 3, 128, 64), dx;  // layer4 4x2, smooth at h = 1e-6 (see the PoseNet case)
+  Rng rng(6);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = rng.uniform(-2, 2);
+  nn::DepthNetCache<double> cache;
+  net.forward(x, cache);
+  REQUIRE(shape_of(cache.output(0)) == std::vector<int64_t>{2, 2, 128, 64});
+  REQUIRE(shape_of(cache.output(1)) == std::vector<int64_t>{2, 2, 64, 32});
+  const int64_t m0 = cache.output(0).size(), m1 = cache.output(1).size();
+  Tensor4<double> d0(dims_of(cache.output(0))), d1(dims_of(cache.output(1)));
+  auto forward = [&](double* y) {
+    net.forward(x, cache);
+    std::copy(cache.output(0).data(), cache.output(0).data() + m0, y);
+    std::copy(cache.output(1).data(), cache.output(1).data() + m1, y + m0);
+  };
+  auto set_d = [&](const double* w) {
+    std::copy(w, w + m0, d0.data());
+    std::copy(w + m0, w + m0 + m1, d1.data());
+  };
+  // 1e-3: the encoder's ReLU/max-pool kinks leave errors of a few 1e-7 absolute (against
+  // max|g| ~ 1) on the smallest checked entries; a wrong gradient is off by O(1).
+  GradCheckOptions o;
+  o.tolerance = 1e-3;
+  o.max_elements = 30;
+  {
+    const auto r = check_vjp("depthnet dx", x.data(), x.size(), m0 + m1, forward,
+                             [&](const double* w, double* g) {
+                               set_d(w);
+                               nn::zero_dims(dx, dims_of(x));
+                               net.backward(x, {&d0, &d1, nullptr, nullptr}, &dx, cache);
+                               std::copy(dx.data(), dx.data() + dx.size(), g);
+                             }, o);
+    INFO(r.str());
+    if (std::getenv("COPROU_VERBOSE")) std::printf("%s\n", r.str().c_str());
+    CHECK(r.ok);
+  }
+  o.max_elements = 3;
+  for (auto& p : trainable(net)) {
+    const auto r = check_vjp("depthnet d" + p.name, p.value, p.size, m0 + m1, forward,
+                             [&](const double* w, double* g) {
+                               set_d(w);
+                               nn::zero_grad<double>(net);
+                               net.backward(x, {&d0, &d1, nullptr, nullptr}, nullptr, cache);
+                               std::copy(p.grad, p.grad + p.size, g);
+                             }, o);
+    INFO(r.str());
+    if (std::getenv("COPROU_VERBOSE")) std::printf("%s\n", r.str().c_str());
+    CHECK(r.ok);
+  }
+}
+
+TEST_CASE("depth from the sigmoid output: D = 1/(10 s + 0.01)", "[nn][depthnet]") {
+  Tensor4<double> out(1, 2, 2, 3), depth, sigma, d_out;
+  Rng rng(8);
+  for (Index i = 0; i < out.size(); ++i) out.data()[i] = rng.uniform(0.05, 0.95);
+  nn::split_depth_sigma_forward(out, depth, sigma);
+  CHECK(depth(0, 0, 1, 2) == Approx(1.0 / (10 * out(0, 0, 1, 2) + 0.01)));
+  CHECK(sigma(0, 0, 1, 2) == out(0, 1, 1, 2));
+  Tensor4<double> dd(1, 1, 2, 3), ds(1, 1, 2, 3);
+  const auto r = check_vjp(
+      "depth/sigma split", out.data(), out.size(), 12,
+      [&](double* y) {
+        nn::split_depth_sigma_forward(out, depth, sigma);
+        std::copy(depth.data(), depth.data() + 6, y);
+        std::copy(sigma.data(), sigma.data() + 6, y + 6);
+      },
+      [&](const double* w, double* g) {
+        std::copy(w, w + 6, dd.data());
+        std::copy(w + 6, w + 12, ds.data());
+        nn::zero_dims(d_out, dims_of(out));
+        nn::split_depth_sigma_backward(depth, &dd, &ds, d_out);
+        std::copy(d_out.data(), d_out.data() + 12, g);
+      });
+  INFO(r.str());
+  CHECK(r.ok);
+}
+
+TEST_CASE("DepthNet names follow DispResNet; weights round-trip through safetensors", "[nn][weights]") {
+  nn::DepthNet<float> net(0.25);
+  std::vector<std::string> names;
+  net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) { names.push_back(r.name); }));
+  const std::set<std::string> all(names.begin(), names.end());
+  CHECK(all.size() == names.size());
+  CHECK(all.count("encoder.encoder.conv1.weight"));
+  CHECK(all.count("encoder.encoder.layer4.1.bn2.num_batches_tracked"));
+  CHECK(all.count("decoder.decoder.0.conv.conv.weight"));  // upconv(4,0)
+  CHECK(all.count("decoder.decoder.9.conv.conv.bias"));    // upconv(0,1)
+  CHECK(all.count("decoder.decoder.10.conv.weight"));      // dispconv(0)
+  CHECK(all.count("decoder.decoder.13.conv.bias"));        // dispconv(3)
+  nn::ParamRef<float> disp0;
+  net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
+    if (r.name == "decoder.decoder.10.conv.weight") disp0 = r;
+  }));
+  CHECK(disp0.shape == std::vector<int64_t>{2, 4, 3, 3});  // 2 outputs, 16·0.25 channels
+
+  init_params<nn::DepthNet<float>, float>(net, 9);
+  std::vector<double> before;
+  std::vector<int64_t> counters;
+  net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
+    if (r.count) counters.push_back(*r.count);
+    else before.insert(before.end(), r.value, r.value + r.size);
+  }));
+  for (auto dtype : {StDtype::F32, StDtype::F64}) {
+    const std::string path = tmp_path(dtype == StDtype::F32 ? "depthnet_f32.safetensors" : "depthnet_f64.safetensors");
+    nn::save_weights<float>(net, path, dtype);
+    const auto file = read_safetensors(path);
+    CHECK(file.get("encoder.encoder.bn1.num_batches_tracked").dtype == StDtype::I64);
+    CHECK(file.get("encoder.encoder.bn1.num_batches_tracked").shape.empty());
+    CHECK(file.get("decoder.decoder.10.conv.weight").dtype == dtype);
+    CHECK(nn::infer_resnet_width(file) == 0.25);
+    CHECK(nn::infer_depthnet_scales(file) == 4);
+    nn::DepthNet<float> back(nn::infer_resnet_width(file), nn::infer_depthnet_scales(file));
+    nn::load_weights<float>(back, file);
+    std::vector<double> after;
+    std::vector<int64_t> counters_after;
+    back.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
+      if (r.count) counters_after.push_back(*r.count);
+      else after.insert(after.end(), r.value, r.value + r.size);
+    }));
+    CHECK(after == before);  // bit-identical (float → F32/F64 → float is exact)
+    CHECK(counters_after == counters);
+    // A network of another width reports the first mis-shaped tensor by name.
+    nn::DepthNet<float> other(0.5);
+    try {
+      nn::load_weights<float>(other, file);
+      FAIL("expected a shape error");
+    } catch (const Error& e) {
+      CHECK(std::string(e.what()).find("'encoder.encoder.conv1.weight' has shape [16,3,7,7], expected [32,3,7,7]") !=
+            std::string::npos);
+    }
+    // A PoseNet does not have these tensors.
+    nn::PoseNet<float> pose(0.25);
+    CHECK_THROWS_WITH(nn::load_weights<float>(pose, file), Catch::Contains("encoder.encoder.conv1.weight"));
+  }
+}
+
+TEST_CASE("PoseNet weights: names of the reference, fc ignored, missing tensors named", "[nn][weights]") {
+  nn::PoseNet<float> net(0.125);
+  init_params<nn::PoseNet<float>, float>(net, 10);
+  const std::string path = tmp_path("posenet_small.safetensors");
+  nn::save_weights<float>(net, path);
+  auto file = read_safetensors(path);
+  CHECK(file.find("decoder.net.3.bias"));
+  CHECK(file.get("decoder.net.3.weight").shape == std::vector<int64_t>{6, 32, 1, 1});
+  CHECK(file.find("encoder.encoder.layer2.0.downsample.1.running_var"));
+  CHECK_FALSE(file.find("encoder.encoder.layer1.0.downsample.0.weight"));
+  // Add the unused classifier and drop one tensor: fc is ignored, the missing one named.
+  std::vector<StTensorOut> tensors;
+  for (const auto& t : file.tensors) {
+    if (t.name == "decoder.net.2.bias") continue;
+    StTensorOut o;
+    o.name = t.name;
+    o.shape = t.shape;
+    o.dtype = t.dtype;
+    if (t.dtype == StDtype::I64) o.ints = file.int_values(t);
+    else {
+      o.values.resize(static_cast<size_t>(t.numel()));
+      file.copy_values(t, o.values.data());
+    }
+    tensors.push_back(o);
+  }
+  StTensorOut fc;
+  fc.name = "encoder.encoder.fc.bias";
+  fc.shape = {3};
+  fc.values = {1, 2, 3};
+  tensors.push_back(fc);
+  write_safetensors(tmp_path("posenet_fc.safetensors"), tensors);
+  nn::PoseNet<float> back(0.125);
+  CHECK_THROWS_WITH(nn::load_weights<float>(back, tmp_path("posenet_fc.safetensors")),
+                    Catch::Contains("posenet_fc.safetensors: tensor 'decoder.net.2.bias' is missing"));
+  StTensorOut bias;
+  bias.name = "decoder.net.2.bias";
+  bias.shape = {32};
+  bias.values.assign(32, 0.5);
+  tensors.push_back(bias);
+  write_safetensors(tmp_path("posenet_fc.safetensors"), tensors);
+  nn::load_weights<float>(back, tmp_path("posenet_fc.safetensors"));
+  CHECK(back.pose1.bias.value(3) == 0.5f);
+  CHECK(back.encoder.blocks[3].bn2.num_batches_tracked == net.encoder.blocks[3].bn2.num_batches_tracked);
+}
+
+TEST_CASE("forward and backward agree across thread counts", "[nn][threads]") {
+#ifdef _OPENMP
+  nn::DepthNet<double> net(0.125, 1);
+  init_params(net, 12);
+  net.set_training(true);
+  Tensor4<double> x(2, 3, 64, 128), dx1, dx2;
+  Rng rng(13);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = rng.uniform(-2, 2);
+  nn::DepthNetCache<double> c;
+  auto run = [&](int threads, Tensor4<double>& dx, std::vector<double>& out) {
+    omp_set_num_threads(threads);
+    net.forward(x, c);
+    out.assign(c.output(0).data(), c.output(0).data() + c.output(0).size());
+    Tensor4<double> d = c.output(0);
+    d.setConstant(0.5);
+    nn::zero_dims(dx, dims_of(x));
+    net.backward(x, {&d, nullptr, nullptr, nullptr}, &dx, c);
+  };
+  std::vector<double> o1, o2;
+  run(1, dx1, o1);
+  run(2, dx2, o2);
+  double worst = 0, worst_dx = 0;
+  for (size_t i = 0; i < o1.size(); ++i) worst = std::max(worst, std::abs(o1[i] - o2[i]));
+  for (Index i = 0; i < x.size(); ++i) worst_dx = std::max(worst_dx, std::abs(dx1.data()[i] - dx2.data()[i]));
+  CHECK(worst < 1e-12);
+  CHECK(worst_dx < 1e-10);
+#endif
+}
