@@ -148,7 +148,7 @@ class SafeTensorsFile {
   std::map<std::string, size_t> index_;
 
   void parse() {
-    using nlohmann::json;
+    using json = nlohmann::ordered_json;  // keeps the header order (state_dict order)
     if (bytes_.size() < 8) fail(path, ": not a safetensors file (", bytes_.size(), " bytes, no header length)");
     uint64_t n = 0;
     for (int i = 0; i < 8; ++i) n |= uint64_t(static_cast<unsigned char>(bytes_[i])) << (8 * i);
