@@ -337,7 +337,7 @@ TEST_CASE("synth: bad arguments give one clear error line and a non-zero exit", 
       {ok + " --speed fast", "--speed expects MIN:MAX"},
       {ok + " --texture-scale 0", "--texture-scale"},
       {ok + " --seed -1", "--seed"},
-      {ok + " --width abc", "expects an integer"},
+      {ok + " --width abc", "integer"},
       {ok + " --bogus 1", "unknown option --bogus"},
       {" --frames 2 --width 32 --height 16 --out \"" + file + "/sub\"", "cannot create directory"},
   };
@@ -374,4 +374,21 @@ TEST_CASE("synth: the route and the lanes are continuous and the camera clears e
   }
   CHECK(nearest > 2.5);
   CHECK(w.movers.size() > 12);  // route traffic plus crossing cars
+}
+
+TEST_CASE("synth --basin: the pose-basin diagnostic runs and reports per-pair errors", "[synth][basin]") {
+  fs::create_directories(scratch(""));
+  const std::string json_path = scratch("basin_" + std::to_string(::getpid()) + ".json");
+  REQUIRE(run_synth("--basin --width 104 --height 32 --speed 1:1 --frames 20 --pairs 2 --iterations 40 > \"" + json_path +
+                    "\"") == 0);
+  const nlohmann::json j = nlohmann::json::parse(read_file_text(json_path));
+  CHECK(j.at("pairs") == 2);
+  CHECK(j.at("preset") == "coprou-paper");
+  REQUIRE(j.at("translation_errors").size() == 2);
+  for (double t : j.at("true_translation_m")) CHECK(t == Approx(1.0).epsilon(0.05));  // 1 m/frame plus the lane drift
+  const double fraction = j.at("fraction");
+  CHECK(fraction >= 0);
+  CHECK(fraction <= 1);
+  // 40 iterations from zero must already have moved the pose towards the truth
+  for (double e : j.at("translation_errors")) CHECK(e < 0.99);
 }

@@ -8,6 +8,7 @@
 
 #include "cli.hpp"
 #include "coprou/synth/dataset.hpp"
+#include "coprou/synth/diagnostic.hpp"
 
 namespace {
 
@@ -24,22 +25,68 @@ const char* kUsage =
     "  --width W --height H   image size, 16..4096 (default 416 x 128)\n"
     "  --seed S               run seed, a non-negative integer (default 0); sequence k uses a seed\n"
     "                         derived from S and k\n"
-    "  --moving-objects M     moving cars in the route traffic around the camera, 0..40 (default 6);\n"
-    "                         junctions also get max(1, M/4) crossing cars when M > 0\n"
+    "  --moving-objects M     moving cars in the route traffic around the camera, 0..40 (default 6,\n"
+    "                         with --highway 15); junctions also get max(1, M/4) crossing cars\n"
     "  --highway              a straight highway: fast, sparse texture, more lanes of traffic\n"
     "  --speed MIN:MAX        camera speed range in metres per frame at 10 Hz\n"
     "                         (default 0.5:1.5, with --highway 1.8:2.8)\n"
     "  --texture-scale S      size of texture features relative to the default, 0.05..20 (default 1)\n"
     "  --lighting             a slow global exposure change (breaks brightness constancy)\n"
-    "  --stereo               also render image_3, 0.54 m to the right\n";
+    "  --stereo               also render image_3, 0.54 m to the right\n"
+    "\n"
+    "learnability diagnostic (writes nothing; prints one JSON object):\n"
+    "  --basin                with ground-truth depth fixed, optimise the pose of frame pairs\n"
+    "                         alone from zero with the library's objective; report the fraction\n"
+    "                         whose translation ends within 20 % (uses sequence 0 of the scene)\n"
+    "  --pairs N              frame pairs, spread over --frames (default 16)\n"
+    "  --iterations I         Adam iterations per pair (default 200)\n"
+    "  --preset NAME          loss preset (default coprou-paper; constant sigma 0.1)\n"
+    "  --auto-mask            keep the preset's auto-mask (it zeroes the gradient at zero pose)\n";
+
+int run_basin(const coprou::cli::Args& args, const coprou::synth::SynthOptions& o) {
+  using namespace coprou;
+  synth::BasinOptions b;
+  const long long pairs = args.get_int("pairs", b.pairs), iterations = args.get_int("iterations", 200);
+  check(pairs >= 1 && pairs <= 10000, "synth: --pairs must be between 1 and 10000 (got ", pairs, ")");
+  check(iterations >= 1 && iterations <= 100000, "synth: --iterations must be between 1 and 100000 (got ", iterations, ")");
+  b.pairs = static_cast<int>(pairs);
+  b.iterations = static_cast<int>(iterations);
+  b.preset = args.get("preset", b.preset);
+  b.auto_mask = args.flag("auto-mask");
+  const synth::World world = synth::generate_world(synth::scene_params(o, 0));
+  const auto start = std::chrono::steady_clock::now();
+  const synth::BasinResult r = synth::pose_basin(world, b);
+  nlohmann::json j;
+  j["width"] = o.width;
+  j["height"] = o.height;
+  j["speed_min"] = o.speed_min;
+  j["speed_max"] = o.speed_max;
+  j["texture_scale"] = o.texture_scale;
+  j["highway"] = o.highway;
+  j["preset"] = b.preset;
+  j["auto_mask"] = b.auto_mask;
+  j["iterations"] = b.iterations;
+  j["pairs"] = r.pairs;
+  j["converged"] = r.converged;
+  j["fraction"] = r.pairs ? static_cast<double>(r.converged) / r.pairs : 0.0;
+  j["median_translation_error"] = r.median_error();
+  j["translation_errors"] = r.translation_errors;
+  j["true_translation_m"] = r.true_translation;
+  std::cout << j.dump() << "\n";
+  std::fprintf(stderr, "synth: basin diagnostic took %.1f s\n",
+               std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+  return 0;
+}
 
 int run_synth(const std::vector<std::string>& argv) {
   using namespace coprou;
   cli::Args args("synth", argv,
-                 {"out", "sequences", "frames", "width", "height", "seed", "moving-objects", "speed", "texture-scale"},
-                 {"highway", "lighting", "stereo"});
+                 {"out", "sequences", "frames", "width", "height", "seed", "moving-objects", "speed", "texture-scale", "pairs",
+                  "iterations", "preset"},
+                 {"highway", "lighting", "stereo", "basin", "auto-mask"});
   synth::SynthOptions o;
-  o.out = args.require("out");
+  const bool basin = args.flag("basin");
+  o.out = basin ? args.get("out", "-") : args.require("out");
   // range checks happen on the 64-bit values, so that huge numbers are reported, not wrapped
   auto bounded = [&](const char* key, long long fallback) {
     const long long v = args.get_int(key, fallback);
@@ -50,11 +97,11 @@ int run_synth(const std::vector<std::string>& argv) {
   o.frames = bounded("frames", o.frames);
   o.width = bounded("width", o.width);
   o.height = bounded("height", o.height);
-  o.moving_objects = bounded("moving-objects", o.moving_objects);
+  o.highway = args.flag("highway");
+  o.moving_objects = bounded("moving-objects", o.highway ? 15 : o.moving_objects);
   const long long seed = args.get_int("seed", 0);
   if (seed < 0) fail("synth: --seed must be a non-negative integer (got ", seed, ")");
   o.seed = static_cast<uint64_t>(seed);
-  o.highway = args.flag("highway");
   o.lighting_change = args.flag("lighting");
   o.stereo = args.flag("stereo");
   if (o.highway) {
@@ -70,6 +117,7 @@ int run_synth(const std::vector<std::string>& argv) {
   }
   o.texture_scale = args.get_double("texture-scale", 1.0);
   synth::validate(o);
+  if (basin) return run_basin(args, o);
 
   const auto start = std::chrono::steady_clock::now();
   int last_percent = -1;
