@@ -5,10 +5,13 @@ set -e
 build=${1:?usage: compare.sh BUILD_DIR [THREADS]}
 threads=${2:-2}
 here=$(dirname "$0")
+# The Debian python3-torch lives in the system interpreter, which a pyenv shim may hide.
+py=${PYTHON:-python3}
+if ! "$py" -c "import torch, torchvision" 2>/dev/null && [ -x /usr/bin/python3 ]; then py=/usr/bin/python3; fi
 run() {
   "$build/bin/coprou-bench" "$@" --threads "$threads"
-  if python3 -c "import torch, torchvision" 2>/dev/null; then
-    python3 "$here/posenet_torch.py" "$@" --threads "$threads"
+  if "$py" -c "import torch, torchvision" 2>/dev/null; then
+    "$py" "$here/posenet_torch.py" "$@" --threads "$threads"
   else
     echo '{"impl": "pytorch", "skipped": "python3-torch / python3-torchvision not installed"}'
   fi
