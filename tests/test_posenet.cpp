@@ -126,3 +126,34 @@ TEST_CASE("posenet-s3: coprou vo reproduces expected_poses.txt", "[posenet][pari
   CHECK(std::system((std::string(COPROU_BINARY_DIR) + "/bin/coprou vo --weights /nonexistent.safetensors"
                      " --sequence " + kDir + "/sequence --out " + out + " 2>/dev/null").c_str()) != 0);
 }
+
+TEST_CASE("posenet-s3: the reference checkpoint is written back unchanged", "[posenet][weights]") {
+  if (!have_data()) {
+    WARN("skipped: " << kDir << " not found");
+    return;
+  }
+  const auto original = read_safetensors(kDir + "/posenet.safetensors");
+  nn::PoseNet<float> net;
+  nn::load_weights<float>(net, original);
+  const std::string path = std::string(COPROU_BINARY_DIR) + "/posenet_s3_roundtrip.safetensors";
+  nn::save_weights<float>(net, path);
+  const auto back = read_safetensors(path);
+  CHECK(back.tensors.size() == original.tensors.size() - 2);  // all but encoder.encoder.fc.*
+  size_t j = 0;
+  for (const auto& t : original.tensors) {
+    if (t.name.rfind("encoder.encoder.fc.", 0) == 0) continue;
+    REQUIRE(j < back.tensors.size());
+    const auto& u = back.tensors[j++];
+    CHECK(u.name == t.name);  // state_dict order
+    CHECK(u.shape == t.shape);
+    CHECK(u.dtype == t.dtype);
+    if (t.dtype == StDtype::I64) {
+      CHECK(back.int_values(u) == original.int_values(t));
+    } else {
+      std::vector<float> a(static_cast<size_t>(t.numel())), b(a.size());
+      original.copy_values(t, a.data());
+      back.copy_values(u, b.data());
+      CHECK(a == b);
+    }
+  }
+}
