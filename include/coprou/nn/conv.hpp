@@ -186,10 +186,17 @@ class Conv2d {
             if (iy < 0) continue;
             T* dst = plane + iy * W;
             const T* in = row + oy * Wo;
-            for (Index ox = 0; ox < Wo; ++ox) {
-              const Index ix = source_index(ox * stride - padding + kj, W);
-              if (ix >= 0) dst[ix] += in[ox];
+            if (pad_mode == Padding::zeros) {
+              Index lo, hi;
+              valid_range(kj, W, Wo, lo, hi);
+              T* d0 = dst + lo * stride - padding + kj;
+              if (stride == 1)
+                for (Index ox = lo; ox < hi; ++ox) d0[ox - lo] += in[ox];
+              else
+                for (Index ox = lo; ox < hi; ++ox) d0[(ox - lo) * stride] += in[ox];
+              continue;
             }
+            for (Index ox = 0; ox < Wo; ++ox) dst[source_index(ox * stride - padding + kj, W)] += in[ox];
           }
         }
     });
