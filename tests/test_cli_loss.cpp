@@ -148,3 +148,19 @@ TEST_CASE("coprou loss --set overrides a switch; --help documents the command", 
   CHECK(bad.status != 0);
   CHECK(bad.err.find("cubic") != std::string::npos);
 }
+
+TEST_CASE("coprou loss output does not depend on the thread count", "[cli][determinism]") {
+  const std::string dir = fixtures::shared_dir() + "/parity/loss-coprou-official-s1";
+  if (!fixtures::exists(dir)) return;
+  const std::string one = scratch("threads1"), two = scratch("threads2");
+  const Run a = run("loss --preset coprou-official --inputs " + dir + "/inputs --out " + one);
+  const std::string cmd2 = "OMP_NUM_THREADS=1 " + std::string(COPROU_BINARY_DIR) + "/bin/coprou loss --preset coprou-official --inputs " +
+                           dir + "/inputs --out " + two + " > " + two + "/stdout.txt";
+  REQUIRE(a.status == 0);
+  REQUIRE(std::system(cmd2.c_str()) == 0);
+  std::ifstream s2(two + "/stdout.txt");
+  const std::string out2((std::istreambuf_iterator<char>(s2)), std::istreambuf_iterator<char>());
+  CHECK(a.out == out2);
+  for (const char* f : {"d_tgt_depth.npy", "d_pose_0.npy", "d_ref_sigma_1.npy"})
+    CHECK(std::system(("cmp -s '" + one + "/" + f + "' '" + two + "/" + f + "'").c_str()) == 0);
+}

@@ -52,7 +52,7 @@ class PairwiseTerm {
  public:
   WarpCache<T> warp;
   Tensor4<T> warped_img, warped_depth, warped_sigma_raw, warped_sigma;  // Ĩ, D̃, Σ̃ before/after clamp
-  Tensor4<T> l1, ssim_loss, r, r_weighted, sigma_eff, photo_map, diff, geo_weight, geo_map, mask;
+  Tensor4<T> l1, ssim_loss, r, r_weighted, sigma_eff, photo_map, diff, geo_weight, geo_map, mask;  // photo_map: with σ only
   SsimCache<T> ssim_cache;
 
   /// Gradient checks of a preset with a stop-gradient (SPEC §3): `freeze()` records the current
@@ -100,9 +100,8 @@ class PairwiseTerm {
     if (cfg.uses_sigma()) {
       sigma_eff_forward(cfg.uncertainty, *in.tgt_sigma, combined ? &warped_sigma : nullptr, sigma_eff);
       laplace_nll_forward(r_weighted, sigma_eff, photo_map);
-    } else {
-      photo_map = r_weighted;
     }
+    const Tensor4<T>& photo = cfg.uses_sigma() ? photo_map : r_weighted;  // without σ the map is r itself
     ensure_shape(geo_weight, dims_of(diff));
     ensure_shape(geo_map, dims_of(diff));
     const bool sigma_weight = cfg.geometry_weighting == GeometryWeighting::sigma && cfg.uses_sigma();
@@ -113,7 +112,7 @@ class PairwiseTerm {
     }
 
     PairwiseStats s;
-    s.photo_mean = masked_mean_forward(photo_map, mask, cfg.masked_mean);
+    s.photo_mean = masked_mean_forward(photo, mask, cfg.masked_mean);
     s.geo_mean = masked_mean_forward(geo_map, mask, cfg.masked_mean);
     s.photometric = s.photo_mean.value;
     s.geometry = s.geo_mean.value;
@@ -135,19 +134,19 @@ class PairwiseTerm {
     masked_mean_backward(mask, stats_.geo_mean, d_geo, d_geo_map_);
 
     // photometric map → r_weighted (and σ_eff)
-    resize_zero(d_r_weighted_, img_dims);
-    resize_zero(d_sigma_eff_, map_dims);
-    if (cfg.uses_sigma())
+    if (cfg.uses_sigma()) {
+      resize_zero(d_r_weighted_, img_dims);
+      resize_zero(d_sigma_eff_, map_dims);
       laplace_nll_backward(r_weighted, sigma_eff, d_photo_map_, &d_r_weighted_, &d_sigma_eff_);
-    else
-      d_r_weighted_ = d_photo_map_;
+    }
+    const Tensor4<T>& d_rw = cfg.uses_sigma() ? d_r_weighted_ : d_photo_map_;
 
     // r_weighted = r·(1 − diff) → r, and diff when the mask keeps its gradient
     resize_zero(d_diff_, map_dims);
     resize_zero(d_r_, img_dims);
     for (Index b = 0; b < B; ++b)
       for (Index c = 0; c < C; ++c) {
-        const T* gp = &d_r_weighted_(b, c, 0, 0);
+        const T* gp = &d_rw(b, c, 0, 0);
         const T* rp = &r(b, c, 0, 0);
         const T* wp = &self_used_weight()(b, 0, 0, 0);
         T* dr = &d_r_(b, c, 0, 0);
