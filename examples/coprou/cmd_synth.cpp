@@ -39,7 +39,8 @@ const char* kUsage =
     "                         alone from zero with the library's objective; report the fraction\n"
     "                         whose translation ends within 20 % (uses sequence 0 of the scene)\n"
     "  --pairs N              frame pairs, spread over --frames (default 16)\n"
-    "  --iterations I         Adam iterations per pair (default 200)\n"
+    "  --iterations I         Adam iterations per pair and level (default 200)\n"
+    "  --levels L             coarse to fine over L sizes, halving each time (default 1)\n"
     "  --preset NAME          loss preset (default coprou-paper; constant sigma 0.1)\n"
     "  --auto-mask            keep the preset's auto-mask (it zeroes the gradient at zero pose)\n";
 
@@ -52,6 +53,9 @@ int run_basin(const coprou::cli::Args& args, const coprou::synth::SynthOptions& 
   b.pairs = static_cast<int>(pairs);
   b.iterations = static_cast<int>(iterations);
   b.preset = args.get("preset", b.preset);
+  const long long levels = args.get_int("levels", 1);
+  check(levels >= 1 && levels <= 6, "synth: --levels must be between 1 and 6 (got ", levels, ")");
+  b.levels = static_cast<int>(levels);
   b.auto_mask = args.flag("auto-mask");
   const synth::World world = synth::generate_world(synth::scene_params(o, 0));
   const auto start = std::chrono::steady_clock::now();
@@ -66,6 +70,7 @@ int run_basin(const coprou::cli::Args& args, const coprou::synth::SynthOptions& 
   j["preset"] = b.preset;
   j["auto_mask"] = b.auto_mask;
   j["iterations"] = b.iterations;
+  j["levels"] = b.levels;
   j["pairs"] = r.pairs;
   j["converged"] = r.converged;
   j["fraction"] = r.pairs ? static_cast<double>(r.converged) / r.pairs : 0.0;
@@ -82,7 +87,7 @@ int run_synth(const std::vector<std::string>& argv) {
   using namespace coprou;
   cli::Args args("synth", argv,
                  {"out", "sequences", "frames", "width", "height", "seed", "moving-objects", "speed", "texture-scale", "pairs",
-                  "iterations", "preset"},
+                  "iterations", "preset", "levels"},
                  {"highway", "lighting", "stereo", "basin", "auto-mask"});
   synth::SynthOptions o;
   const bool basin = args.flag("basin");

@@ -37,6 +37,10 @@ struct BasinOptions {
   /// pose the two are equal everywhere (with exact sampling), every pixel is masked and the
   /// gradient is zero — so the diagnostic switches it off unless asked.
   bool auto_mask = false;
+  /// Coarse to fine: `levels` > 1 optimises first on frames rendered at 1/2^(levels−1) of the
+  /// size, then at each finer size, `iterations` at every level (the renderer makes each level
+  /// exactly, with K scaled, so this is an image pyramid without resampling).
+  int levels = 1;
 };
 
 struct BasinResult {
@@ -74,67 +78,72 @@ inline BasinResult pose_basin(const World& w, const BasinOptions& o) {
   const int F = w.params.frames;
   check(F >= 2, "basin: the sequence needs at least two frames");
   check(o.pairs >= 1 && o.iterations >= 1, "basin: needs at least one pair and one iteration");
+  check(o.levels >= 1 && o.levels <= 6, "basin: levels must be between 1 and 6");
   LossConfig cfg = LossConfig::preset_config(o.preset);
   cfg.auto_mask = o.auto_mask;
-  const Mat3<double> Km = kitti_intrinsics(w.params.width, w.params.height);
-  Tensor3<double> K(1, 3, 3);
-  for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) K(0, r, c) = Km(r, c);
   BasinResult result;
   const int pairs = std::min(o.pairs, F - 1);
   for (int k = 0; k < pairs; ++k) {
     const int t = static_cast<int>((static_cast<long>(k) * (F - 1)) / pairs);
-    Frame fa, fb;
-    render_frame(w, t, w.cameras[static_cast<size_t>(t)], Km, w.exposure[static_cast<size_t>(t)], fa);
-    render_frame(w, t + 1, w.cameras[static_cast<size_t>(t + 1)], Km, w.exposure[static_cast<size_t>(t + 1)], fb);
-    Tensor4<double> img_a, dep_a, img_b, dep_b;
-    frame_tensors(fa, o.sky_depth, img_a, dep_a);
-    frame_tensors(fb, o.sky_depth, img_b, dep_b);
-    Tensor4<double> sig_a(dep_a.dimensions()), sig_b(dep_b.dimensions());
-    sig_a.setConstant(o.sigma);
-    sig_b.setConstant(o.sigma);
     // ground truth T_{t→t+1} = C_{t+1}⁻¹ C_t
     const CameraPose& ca = w.cameras[static_cast<size_t>(t)];
     const CameraPose& cb = w.cameras[static_cast<size_t>(t + 1)];
     const Eigen::Matrix4d T = invert_rigid(to_homogeneous(cb.R, cb.p)) * to_homogeneous(ca.R, ca.p);
     const Vec3<double> t_true = T.topRightCorner<3, 1>();
-
     Tensor2<double> P(1, 6), Q(1, 6), gP(1, 6), gQ(1, 6);
     P.setZero();
     Q.setZero();
-    double m[12] = {0}, v[12] = {0};
-    Objective<double> objective(cfg);
-    ObjectiveInputs<double> in;
-    in.tgt_img = &img_a;
-    in.intrinsics = &K;
-    in.tgt_depth = &dep_a;
-    in.ref_imgs = {&img_b};
-    in.ref_depths = {&dep_b};
-    in.poses = {&P};
-    in.poses_inv = {&Q};
-    if (cfg.uses_sigma()) {
-      in.tgt_sigma = &sig_a;
-      in.ref_sigmas = {&sig_b};
-    }
-    const double b1 = 0.9, b2 = 0.999;
-    for (int it = 0; it < o.iterations; ++it) {
-      objective.forward(in);
-      gP.setZero();
-      gQ.setZero();
-      ObjectiveGrads<double> g;
-      g.poses = {&gP};
-      g.poses_inv = {&gQ};
-      objective.backward(g);
-      // Adam, per parameter: m ← β₁m + (1−β₁)g, v ← β₂v + (1−β₂)g², step = lr·m̂/(√v̂ + ε)
-      const double decay = 0.5 * (1 + std::cos(M_PI * it / o.iterations));
-      for (int j = 0; j < 12; ++j) {
-        double& param = j < 6 ? P(0, j) : Q(0, j - 6);
-        const double grad = j < 6 ? gP(0, j) : gQ(0, j - 6);
-        m[j] = b1 * m[j] + (1 - b1) * grad;
-        v[j] = b2 * v[j] + (1 - b2) * grad * grad;
-        const double mh = m[j] / (1 - std::pow(b1, it + 1)), vh = v[j] / (1 - std::pow(b2, it + 1));
-        const double lr = (j % 6 < 3 ? o.lr_translation : o.lr_rotation) * decay;
-        param -= lr * mh / (std::sqrt(vh) + 1e-12);
+    for (int level = o.levels - 1; level >= 0; --level) {
+      World wl = w;  // the same scene at this level's size
+      wl.params.width = std::max(8, w.params.width >> level);
+      wl.params.height = std::max(8, w.params.height >> level);
+      const Mat3<double> Kl = kitti_intrinsics(wl.params.width, wl.params.height);
+      Tensor3<double> K(1, 3, 3);
+      for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) K(0, r, c) = Kl(r, c);
+      Frame fa, fb;
+      render_frame(wl, t, ca, Kl, w.exposure[static_cast<size_t>(t)], fa);
+      render_frame(wl, t + 1, cb, Kl, w.exposure[static_cast<size_t>(t + 1)], fb);
+      Tensor4<double> img_a, dep_a, img_b, dep_b;
+      frame_tensors(fa, o.sky_depth, img_a, dep_a);
+      frame_tensors(fb, o.sky_depth, img_b, dep_b);
+      Tensor4<double> sig_a(dep_a.dimensions()), sig_b(dep_b.dimensions());
+      sig_a.setConstant(o.sigma);
+      sig_b.setConstant(o.sigma);
+      double m[12] = {0}, v[12] = {0};
+      Objective<double> objective(cfg);
+      ObjectiveInputs<double> in;
+      in.tgt_img = &img_a;
+      in.intrinsics = &K;
+      in.tgt_depth = &dep_a;
+      in.ref_imgs = {&img_b};
+      in.ref_depths = {&dep_b};
+      in.poses = {&P};
+      in.poses_inv = {&Q};
+      if (cfg.uses_sigma()) {
+        in.tgt_sigma = &sig_a;
+        in.ref_sigmas = {&sig_b};
+      }
+      const double b1 = 0.9, b2 = 0.999;
+      for (int it = 0; it < o.iterations; ++it) {
+        objective.forward(in);
+        gP.setZero();
+        gQ.setZero();
+        ObjectiveGrads<double> g;
+        g.poses = {&gP};
+        g.poses_inv = {&gQ};
+        objective.backward(g);
+        // Adam, per parameter: m ← β₁m + (1−β₁)g, v ← β₂v + (1−β₂)g², step = lr·m̂/(√v̂ + ε)
+        const double decay = 0.5 * (1 + std::cos(M_PI * it / o.iterations));
+        for (int j = 0; j < 12; ++j) {
+          double& param = j < 6 ? P(0, j) : Q(0, j - 6);
+          const double grad = j < 6 ? gP(0, j) : gQ(0, j - 6);
+          m[j] = b1 * m[j] + (1 - b1) * grad;
+          v[j] = b2 * v[j] + (1 - b2) * grad * grad;
+          const double mh = m[j] / (1 - std::pow(b1, it + 1)), vh = v[j] / (1 - std::pow(b2, it + 1));
+          const double lr = (j % 6 < 3 ? o.lr_translation : o.lr_rotation) * decay;
+          param -= lr * mh / (std::sqrt(vh) + 1e-12);
+        }
       }
     }
     const Vec3<double> t_est(P(0, 0), P(0, 1), P(0, 2));
