@@ -95,6 +95,31 @@ TEST_CASE("posenet-s3: activations and pose vectors", "[posenet][parity]") {
   CHECK(worst <= 2e-6);
 }
 
+TEST_CASE("posenet-s3: float64 pose vectors", "[posenet][parity]") {
+  if (!have_data()) {
+    WARN("skipped: " << kDir << " not found");
+    return;
+  }
+  nn::PoseNet<double> net;
+  nn::load_weights<double>(net, kDir + "/posenet.safetensors");
+  net.set_training(false);
+  const auto vecs = read_npy_tensor<double, 2>(kDir + "/expected_pose_vectors_float64.npy", {9, 6});
+  Tensor4<double> pair(1, 6, 64, 208);
+  nn::PoseNetCache<double> c;
+  double worst = 0;
+  for (int t = 0; t < 9; ++t) {
+    char a[64], b[64];
+    std::snprintf(a, sizeof a, "/sequence/image_2/%06d.png", t);
+    std::snprintf(b, sizeof b, "/sequence/image_2/%06d.png", t + 1);
+    nn::normalize_image(read_image(kDir + a), pair.data());
+    nn::normalize_image(read_image(kDir + b), pair.data() + 3 * 64 * 208);
+    const auto& p = net.forward(pair, c);
+    for (int k = 0; k < 6; ++k) worst = std::max(worst, std::abs(p(0, k) - vecs(t, k)));
+  }
+  std::printf("posenet-s3 float64 pose vectors max abs error %.3g\n", worst);
+  CHECK(worst <= 1e-12);  // the README's suggestion for a float64 implementation
+}
+
 TEST_CASE("posenet-s3: coprou vo reproduces expected_poses.txt", "[posenet][parity][vo]") {
   if (!have_data()) {
     WARN("skipped: " << kDir << " not found");
