@@ -212,7 +212,7 @@ inline void street_side(World& w, Rng& rng, const Vec2d& a, const Vec2d& b, cons
   }
 }
 
-inline void build_blocks(World& w, Rng& rng) {
+inline void build_blocks(World& w) {
   const double P = w.block_pitch, hw = w.road_half_width, walk = 4.0;
   std::set<std::pair<int64_t, int64_t>> cells;
   const double s0 = w.cameras.front().s - 60, s1 = w.cameras.back().s + 220;
@@ -239,7 +239,6 @@ inline void build_blocks(World& w, Rng& rng) {
     street_side(w, brng, Vec2d(x0, z1), Vec2d(x0, z0), Vec2d(-1, 0), next_id);
     street_side(w, brng, Vec2d(x1, z0), Vec2d(x1, z1), Vec2d(1, 0), next_id);
   }
-  (void)rng;
 }
 
 /// Highway: barriers along both edges and the median, sparse trees and distant sheds.
@@ -365,7 +364,7 @@ inline World generate_world(const SceneParams& params) {
   const double s_start = 400 - (w.urban ? 0.5 * w.block_pitch : 0.0);
   gen_detail::build_cameras(w, rng, s_start);
   if (w.urban)
-    gen_detail::build_blocks(w, rng);
+    gen_detail::build_blocks(w);
   else
     gen_detail::build_highway(w, rng);
   gen_detail::build_traffic(w, rng);

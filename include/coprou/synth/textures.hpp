@@ -159,7 +159,7 @@ inline Vec3d car_colour(const World& w, Material mat, uint32_t id, const CarShap
   if (mat == Material::tyre) return Vec3d(0.05, 0.05, 0.055) * (1 + 0.6 * grime);
   const double top_body = 0.3 + shape.body_height;
   Vec3d col = paint * (1 + 0.25 * grime);
-  const double hl = 0.5 * shape.length, hwid = 0.5 * shape.width;
+  const double hwid = 0.5 * shape.width;
   if (mat == Material::car_body) {
     if (axis == 0) {  // sides: sill, door seams, a reflection band
       col *= 1 - 0.45 * interval_coverage(up, 0.3, 0.42, fp);
@@ -190,7 +190,6 @@ inline Vec3d car_colour(const World& w, Material mat, uint32_t id, const CarShap
   } else {
     glass = vband * interval_coverage(local.x(), -(hwid - 0.25), hwid - 0.25, fp);
   }
-  (void)hl;
   const Vec3d glass_col = Vec3d(0.07, 0.09, 0.12) + Vec3d::Constant(0.18 * value_noise(s + 67, local.z() * 0.7 + local.x(), up * 2));
   return col + glass * (glass_col - col);
 }
