@@ -68,7 +68,7 @@ class PoseNet {
 
   // d_pose [B,6]; accumulates into parameter gradients and (if given) dx [B,6,H,W].
   void backward(const Tensor4<T>& x, const Tensor2<T>& d_pose, Tensor4<T>* dx, PoseNetCache<T>& c) {
-    check_shape(d_pose, dims_of(c.pose), "PoseNet backward: d_pose");
+    check_dims(d_pose, dims_of(c.pose), "PoseNet backward: d_pose");
     ensure_dims(c.d_mean, dims_of(d_pose));
     for (Index i = 0; i < d_pose.size(); ++i) c.d_mean.data()[i] = d_pose.data()[i] * T(kPoseScale);
     zero_dims(c.d_posemap, dims_of(c.posemap));

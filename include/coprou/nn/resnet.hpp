@@ -174,7 +174,7 @@ class ResNetEncoder {
                 ResNetEncoderCache<T>& c) {
     auto add_into = [](Tensor4<T>& dst, const Tensor4<T>* src) {
       if (!src) return;
-      check_shape(*src, dims_of(dst), "ResNetEncoder backward: feature gradient");
+      check_dims(*src, dims_of(dst), "ResNetEncoder backward: feature gradient");
       T* d = dst.data();
       const T* s = src->data();
       detail::elementwise<T>(dst.size(), [&](Index i) { d[i] += s[i]; });
