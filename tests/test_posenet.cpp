@@ -147,6 +147,14 @@ TEST_CASE("posenet-s3: coprou vo reproduces expected_poses.txt", "[posenet][pari
   CHECK(t[8] == Approx(0.1));
   CHECK(std::abs(t[8 + 1] - want[12 + 3]) < 1e-5);  // tx of frame 1
 
+  // Resized input (bilinear to 104x32): still one pose per frame, finite.
+  const std::string small = std::string(COPROU_BINARY_DIR) + "/posenet_s3_vo_small.txt";
+  REQUIRE(std::system((cmd.substr(0, cmd.size() - out.size()) + small + " --width 104 --height 32 2>/dev/null").c_str()) == 0);
+  const auto s = read_numbers(small);
+  REQUIRE(s.size() == 120);
+  for (double v : s) CHECK(std::isfinite(v));
+  CHECK(std::system((cmd + " --width 104 2>/dev/null").c_str()) != 0);  // --height missing
+
   // A missing weights file is one clear error with a non-zero exit.
   CHECK(std::system((std::string(COPROU_BINARY_DIR) + "/bin/coprou vo --weights /nonexistent.safetensors"
                      " --sequence " + kDir + "/sequence --out " + out + " 2>/dev/null").c_str()) != 0);

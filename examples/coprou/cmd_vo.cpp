@@ -57,7 +57,10 @@ int run_vo(const std::vector<std::string>& argv) {
   nn::load_weights<float>(net, weights);
   net.set_training(false);
 
-  int W = static_cast<int>(args.get_int("width", 0)), H = static_cast<int>(args.get_int("height", 0));
+  const long long w_opt = args.get_int("width", 0), h_opt = args.get_int("height", 0);
+  if (args.has("width") && (w_opt < 32 || h_opt < 32 || w_opt > 16384 || h_opt > 16384))
+    fail("vo: --width and --height must be between 32 and 16384, got ", w_opt, "x", h_opt);
+  int W = static_cast<int>(w_opt), H = static_cast<int>(h_opt);
   auto load = [&](const std::string& path) {
     Image8 img = read_image(path, 3);
     if (W == 0) {
