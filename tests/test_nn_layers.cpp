@@ -362,14 +362,15 @@ TEST_CASE("nearest and bilinear upsampling, channel concatenation", "[nn][upsamp
     bool align;
   };
   for (const Size s : {Size{6, 8, false}, Size{7, 9, false}, Size{7, 9, true}, Size{2, 3, false}}) {
+    nn::BilinearCache bc;  // shared by forward and backward, as in a network
     auto fwd = [&]() -> const Tensor4<double>& {
-      nn::upsample_bilinear_forward(x, y, s.h, s.w, s.align);
+      nn::upsample_bilinear_forward(x, y, s.h, s.w, s.align, bc);
       return y;
     };
     REQUIRE_GRAD(vjp<4>("bilinear " + std::to_string(s.h) + "x" + std::to_string(s.w) + (s.align ? " align" : ""),
                         x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
                           nn::zero_dims(dx, dims_of(x));
-                          nn::upsample_bilinear_backward(dy, dx, s.align);
+                          nn::upsample_bilinear_backward(dy, dx, s.align, bc);
                           std::copy(dx.data(), dx.data() + dx.size(), g);
                         }));
   }

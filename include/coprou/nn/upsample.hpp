@@ -66,14 +66,29 @@ inline std::vector<LerpTap> lerp_taps(Index in, Index out, bool align_corners) {
 }
 }  // namespace detail
 
+/// The interpolation taps of one bilinear call site (recomputed only when the sizes change).
+struct BilinearCache {
+  std::vector<detail::LerpTap> ty, tx;
+  Index H = -1, W = -1, Ho = -1, Wo = -1;
+  bool align = false;
+  void update(Index h, Index w, Index ho, Index wo, bool align_corners) {
+    if (h == H && w == W && ho == Ho && wo == Wo && align_corners == align) return;
+    ty = detail::lerp_taps(h, ho, align_corners);
+    tx = detail::lerp_taps(w, wo, align_corners);
+    H = h, W = w, Ho = ho, Wo = wo, align = align_corners;
+  }
+};
+
 // x [B,C,H,W] → y [B,C,Ho,Wo]
 template <typename T>
-void upsample_bilinear_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Index Wo,
-                               bool align_corners = false) {
+void upsample_bilinear_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Index Wo, bool align_corners,
+                               BilinearCache& cache) {
   const Index B = x.dimension(0), C = x.dimension(1), H = x.dimension(2), W = x.dimension(3);
   check(Ho > 0 && Wo > 0, "upsample_bilinear: empty output size");
   ensure_dims(y, {B, C, Ho, Wo});
-  const auto ty = detail::lerp_taps(H, Ho, align_corners), tx = detail::lerp_taps(W, Wo, align_corners);
+  cache.update(H, W, Ho, Wo, align_corners);
+  const auto& ty = cache.ty;
+  const auto& tx = cache.tx;
   parallel_items(B * C, y.size(), [&](int64_t bc) {
     const T* p = x.data() + bc * H * W;
     T* q = y.data() + bc * Ho * Wo;
@@ -92,11 +107,13 @@ void upsample_bilinear_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Ind
 }
 
 template <typename T>
-void upsample_bilinear_backward(const Tensor4<T>& dy, Tensor4<T>& dx, bool align_corners = false) {
+void upsample_bilinear_backward(const Tensor4<T>& dy, Tensor4<T>& dx, bool align_corners, BilinearCache& cache) {
   const Index H = dx.dimension(2), W = dx.dimension(3), Ho = dy.dimension(2), Wo = dy.dimension(3);
   check(dy.dimension(0) == dx.dimension(0) && dy.dimension(1) == dx.dimension(1),
         "upsample_bilinear_backward: batch/channel mismatch");
-  const auto ty = detail::lerp_taps(H, Ho, align_corners), tx = detail::lerp_taps(W, Wo, align_corners);
+  cache.update(H, W, Ho, Wo, align_corners);
+  const auto& ty = cache.ty;
+  const auto& tx = cache.tx;
   parallel_items(dx.dimension(0) * dx.dimension(1), dy.size(), [&](int64_t bc) {
     const T* g = dy.data() + bc * Ho * Wo;
     T* d = dx.data() + bc * H * W;
@@ -113,6 +130,18 @@ void upsample_bilinear_backward(const Tensor4<T>& dy, Tensor4<T>& dx, bool align
       }
     }
   });
+}
+
+/// Convenience forms that compute the taps on each call (they allocate: use a cache in loops).
+template <typename T>
+void upsample_bilinear_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Index Wo, bool align_corners = false) {
+  BilinearCache cache;
+  upsample_bilinear_forward(x, y, Ho, Wo, align_corners, cache);
+}
+template <typename T>
+void upsample_bilinear_backward(const Tensor4<T>& dy, Tensor4<T>& dx, bool align_corners = false) {
+  BilinearCache cache;
+  upsample_bilinear_backward(dy, dx, align_corners, cache);
 }
 
 // a [B,Ca,H,W], b [B,Cb,H,W] → y [B,Ca+Cb,H,W]
