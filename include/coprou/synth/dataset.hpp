@@ -180,7 +180,8 @@ inline nlohmann::json write_dataset(const SynthOptions& o, const SynthProgress& 
     for (int t = 0; t < o.frames; ++t) {
       times += fmt("%.6e", 0.1 * t) + "\n";
       const CameraPose& c = world.cameras[static_cast<size_t>(t)];
-      const Eigen::Matrix4d G = C0_inv * to_homogeneous(c.R, c.p);  // G_t = C_0⁻¹ C_t
+      // G_t = C_0⁻¹ C_t (frame 0 written as the exact identity rather than C_0⁻¹C_0 in floating point)
+      const Eigen::Matrix4d G = t == 0 ? Eigen::Matrix4d::Identity() : Eigen::Matrix4d(C0_inv * to_homogeneous(c.R, c.p));
       poses += matrix_line(G.topRows<3>());
     }
     write_file_atomic(dir + "/times.txt", times);
