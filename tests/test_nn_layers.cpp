@@ -115,7 +115,7 @@ void check_layer(const std::string& name, Layer& layer, Tensor4<double>& x) {
     return y;
   };
   REQUIRE_GRAD(vjp<4>(name + " dx", x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
-    nn::zero_dims(dx, dims_of(x));
+    resize_zero(dx, dims_of(x));
     layer.backward(x, dy, &dx, cache);
     std::copy(dx.data(), dx.data() + dx.size(), g);
   }));
@@ -201,11 +201,11 @@ TEST_CASE("backward accumulates and a wrong gradient fails the check", "[nn][con
   conv.forward(x, y, cache);
   dy = y;
   fill_uniform(dy, rng);
-  nn::zero_dims(dx1, dims_of(x));
+  resize_zero(dx1, dims_of(x));
   conv.backward(x, dy, &dx1, cache);
   const Tensor1<double> gb1 = conv.bias.grad;
   conv.backward(x, dy, &dx1, cache);  // a second call adds the same again
-  nn::zero_dims(dx2, dims_of(x));
+  resize_zero(dx2, dims_of(x));
   conv.backward(x, dy, &dx2, cache);
   for (Index i = 0; i < x.size(); ++i) CHECK(dx1.data()[i] == Approx(2 * dx2.data()[i]));
   for (Index i = 0; i < 2; ++i) CHECK(conv.bias.grad(i) == Approx(3 * gb1(i)));
@@ -218,7 +218,7 @@ TEST_CASE("backward accumulates and a wrong gradient fails the check", "[nn][con
   };
   for (double scale : {1.02, 0.0}) {
     const auto r = vjp<4>("conv dx scaled", x.data(), x.size(), fwd, [&](const Tensor4<double>& d, double* g) {
-      nn::zero_dims(dxw, dims_of(x));
+      resize_zero(dxw, dims_of(x));
       conv.backward(x, d, &dxw, cache);
       for (Index i = 0; i < x.size(); ++i) g[i] = scale * dxw.data()[i];
     });
@@ -297,7 +297,7 @@ TEST_CASE("ReLU, ELU and Sigmoid gradients", "[nn][activations]") {
       return y;
     };
     REQUIRE_GRAD(vjp<4>(std::get<0>(a), x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
-      nn::zero_dims(dx, dims_of(x));
+      resize_zero(dx, dims_of(x));
       std::get<2>(a)(y, dy, dx);
       std::copy(dx.data(), dx.data() + dx.size(), g);
     }));
@@ -326,7 +326,7 @@ TEST_CASE("MaxPool 3x3/2 pad 1 and spatial mean gradients", "[nn][pooling]") {
   // Padded cells never win: the corner output is the max of the 2x2 corner of the input.
   CHECK(y(0, 0, 0, 0) == std::max({x(0, 0, 0, 0), x(0, 0, 0, 1), x(0, 0, 1, 0), x(0, 0, 1, 1)}));
   REQUIRE_GRAD(vjp<4>("maxpool", x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
-    nn::zero_dims(dx, dims_of(x));
+    resize_zero(dx, dims_of(x));
     pool.backward(dy, dx, cache);
     std::copy(dx.data(), dx.data() + dx.size(), g);
   }));
@@ -337,7 +337,7 @@ TEST_CASE("MaxPool 3x3/2 pad 1 and spatial mean gradients", "[nn][pooling]") {
     return m;
   };
   REQUIRE_GRAD(vjp<2>("spatial mean", x.data(), x.size(), fwd_mean, [&](const Tensor2<double>& dy, double* g) {
-    nn::zero_dims(dx, dims_of(x));
+    resize_zero(dx, dims_of(x));
     nn::spatial_mean_backward(dy, dx);
     std::copy(dx.data(), dx.data() + dx.size(), g);
   }));
@@ -352,7 +352,7 @@ TEST_CASE("nearest and bilinear upsampling, channel concatenation", "[nn][upsamp
     return y;
   };
   REQUIRE_GRAD(vjp<4>("nearest x2", x.data(), x.size(), fwd_near, [&](const Tensor4<double>& dy, double* g) {
-    nn::zero_dims(dx, dims_of(x));
+    resize_zero(dx, dims_of(x));
     nn::upsample_nearest_backward(dy, dx, 2);
     std::copy(dx.data(), dx.data() + dx.size(), g);
   }));
@@ -369,7 +369,7 @@ TEST_CASE("nearest and bilinear upsampling, channel concatenation", "[nn][upsamp
     };
     REQUIRE_GRAD(vjp<4>("bilinear " + std::to_string(s.h) + "x" + std::to_string(s.w) + (s.align ? " align" : ""),
                         x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
-                          nn::zero_dims(dx, dims_of(x));
+                          resize_zero(dx, dims_of(x));
                           nn::upsample_bilinear_backward(dy, dx, s.align, bc);
                           std::copy(dx.data(), dx.data() + dx.size(), g);
                         }));
@@ -387,12 +387,12 @@ TEST_CASE("nearest and bilinear upsampling, channel concatenation", "[nn][upsamp
     return y;
   };
   REQUIRE_GRAD(vjp<4>("concat da", x.data(), x.size(), fwd_cat, [&](const Tensor4<double>& dy, double* g) {
-    nn::zero_dims(dx, dims_of(x));
+    resize_zero(dx, dims_of(x));
     nn::concat_channels_backward(dy, &dx, nullptr, 2);
     std::copy(dx.data(), dx.data() + dx.size(), g);
   }));
   REQUIRE_GRAD(vjp<4>("concat db", b.data(), b.size(), fwd_cat, [&](const Tensor4<double>& dy, double* g) {
-    nn::zero_dims(db, dims_of(b));
+    resize_zero(db, dims_of(b));
     nn::concat_channels_backward(dy, nullptr, &db, 2);
     std::copy(db.data(), db.data() + db.size(), g);
   }));
@@ -420,7 +420,7 @@ TEST_CASE("BasicBlock gradients, with and without the 1x1/2 downsample", "[nn][r
     o.max_elements = 40;
     const std::string name = stride == 1 ? "block s1" : "block s2 downsample";
     REQUIRE_GRAD(vjp<4>(name + " dx", x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
-      nn::zero_dims(dx, dims_of(x));
+      resize_zero(dx, dims_of(x));
       block.backward(x, dy, &dx, cache);
       std::copy(dx.data(), dx.data() + dx.size(), g);
     }, o));

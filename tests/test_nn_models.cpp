@@ -89,7 +89,7 @@ TEST_CASE("tiny PoseNet end to end: input and parameter gradients (training BN)"
     const auto r = check_vjp("posenet dx", x.data(), x.size(), 12, forward,
                              [&](const double* w, double* g) {
                                std::copy(w, w + 12, dpose.data());
-                               nn::zero_dims(dx, dims_of(x));
+                               resize_zero(dx, dims_of(x));
                                net.backward(x, dpose, &dx, cache);
                                std::copy(dx.data(), dx.data() + dx.size(), g);
                              }, o);
@@ -183,7 +183,7 @@ TEST_CASE("tiny DepthNet end to end: input and parameter gradients, two scales",
     const auto r = check_vjp("depthnet dx", x.data(), x.size(), m0 + m1, forward,
                              [&](const double* w, double* g) {
                                set_d(w);
-                               nn::zero_dims(dx, dims_of(x));
+                               resize_zero(dx, dims_of(x));
                                net.backward(x, {&d0, &d1, nullptr, nullptr}, &dx, cache);
                                std::copy(dx.data(), dx.data() + dx.size(), g);
                              }, o);
@@ -224,7 +224,7 @@ TEST_CASE("depth from the sigmoid output: D = 1/(10 s + 0.01)", "[nn][depthnet]"
       [&](const double* w, double* g) {
         std::copy(w, w + 6, dd.data());
         std::copy(w + 6, w + 12, ds.data());
-        nn::zero_dims(d_out, dims_of(out));
+        resize_zero(d_out, dims_of(out));
         nn::split_depth_sigma_backward(depth, &dd, &ds, d_out);
         std::copy(d_out.data(), d_out.data() + 12, g);
       });
@@ -351,7 +351,7 @@ TEST_CASE("forward and backward agree across thread counts", "[nn][threads]") {
     out.assign(c.output(0).data(), c.output(0).data() + c.output(0).size());
     Tensor4<double> d = c.output(0);
     d.setConstant(0.5);
-    nn::zero_dims(dx, dims_of(x));
+    resize_zero(dx, dims_of(x));
     net.backward(x, {&d, nullptr, nullptr, nullptr}, &dx, c);
   };
   std::vector<double> o1, o2;

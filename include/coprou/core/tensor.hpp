@@ -41,6 +41,17 @@ using Vec6 = Eigen::Matrix<T, 6, 1>;
 template <typename T>
 using Mat34 = Eigen::Matrix<T, 3, 4>;
 
+/// A shape of a given rank. `ShapeOf<Rank>` in a parameter is a non-deduced context, so the rank
+/// comes from the tensor argument and a brace list `{B, 1, H, W}` works as the shape.
+template <int Rank>
+using Shape = std::array<Index, static_cast<size_t>(Rank)>;
+template <int Rank>
+struct ShapeOfRank {
+  using type = Shape<Rank>;
+};
+template <int Rank>
+using ShapeOf = typename ShapeOfRank<Rank>::type;
+
 template <typename Dims>
 std::string shape_string(const Dims& dims) {
   std::ostringstream os;
@@ -60,8 +71,7 @@ std::vector<int64_t> shape_of(const Tensor<T, Rank>& t) {
 
 /// Throws unless `t` has exactly `expected` as its shape; -1 in `expected` matches any extent.
 template <typename T, int Rank>
-void check_shape(const Tensor<T, Rank>& t, const std::array<Index, Rank>& expected,
-                 const std::string& name) {
+void check_shape(const Tensor<T, Rank>& t, const ShapeOf<Rank>& expected, const std::string& name) {
   bool ok = true;
   for (int i = 0; i < Rank; ++i)
     if (expected[i] >= 0 && t.dimension(i) != expected[i]) ok = false;
@@ -69,8 +79,8 @@ void check_shape(const Tensor<T, Rank>& t, const std::array<Index, Rank>& expect
 }
 
 /// Resizes `t` to `dims` (no allocation if the size is unchanged) and sets it to zero.
-template <typename T, int Rank, typename Dims>
-void resize_zero(Tensor<T, Rank>& t, const Dims& dims) {
+template <typename T, int Rank>
+void resize_zero(Tensor<T, Rank>& t, const ShapeOf<Rank>& dims) {
   bool same = true;
   for (int i = 0; i < Rank; ++i) same = same && t.dimension(i) == dims[i];
   if (!same) t.resize(dims);
@@ -78,16 +88,16 @@ void resize_zero(Tensor<T, Rank>& t, const Dims& dims) {
 }
 
 /// Resizes without clearing (no allocation when the shape is unchanged).
-template <typename T, int Rank, typename Dims>
-void ensure_shape(Tensor<T, Rank>& t, const Dims& dims) {
+template <typename T, int Rank>
+void ensure_shape(Tensor<T, Rank>& t, const ShapeOf<Rank>& dims) {
   bool same = true;
   for (int i = 0; i < Rank; ++i) same = same && t.dimension(i) == dims[i];
   if (!same) t.resize(dims);
 }
 
 template <typename T, int Rank>
-std::array<Index, Rank> dims_of(const Tensor<T, Rank>& t) {
-  std::array<Index, Rank> d;
+Shape<Rank> dims_of(const Tensor<T, Rank>& t) {
+  Shape<Rank> d;
   for (int i = 0; i < Rank; ++i) d[i] = t.dimension(i);
   return d;
 }

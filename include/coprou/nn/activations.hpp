@@ -29,7 +29,7 @@ void elementwise(Index n, Fn&& fn) {
 
 template <typename T, int R>
 void relu_forward(const Tensor<T, R>& x, Tensor<T, R>& y) {
-  ensure_dims(y, dims_of(x));
+  ensure_shape(y, dims_of(x));
   const T* a = x.data();
   T* b = y.data();
   detail::elementwise<T>(x.size(), [&](Index i) { b[i] = a[i] > T(0) ? a[i] : T(0); });
@@ -41,7 +41,7 @@ void relu_inplace(Tensor<T, R>& x) {
 }
 template <typename T, int R>
 void relu_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& dx) {
-  check_dims(dx, dims_of(y), "relu_backward: dx");
+  check_shape(dx, dims_of(y), "relu_backward: dx");
   const T *o = y.data(), *g = dy.data();
   T* d = dx.data();
   detail::elementwise<T>(y.size(), [&](Index i) {
@@ -60,14 +60,14 @@ void relu_mask_inplace(const Tensor<T, R>& y, Tensor<T, R>& dy) {
 
 template <typename T, int R>
 void elu_forward(const Tensor<T, R>& x, Tensor<T, R>& y) {
-  ensure_dims(y, dims_of(x));
+  ensure_shape(y, dims_of(x));
   const T* a = x.data();
   T* b = y.data();
   detail::elementwise<T>(x.size(), [&](Index i) { b[i] = a[i] > T(0) ? a[i] : std::expm1(a[i]); });
 }
 template <typename T, int R>
 void elu_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& dx) {
-  check_dims(dx, dims_of(y), "elu_backward: dx");
+  check_shape(dx, dims_of(y), "elu_backward: dx");
   const T *o = y.data(), *g = dy.data();
   T* d = dx.data();
   detail::elementwise<T>(y.size(), [&](Index i) { d[i] += o[i] > T(0) ? g[i] : g[i] * (o[i] + T(1)); });
@@ -96,14 +96,14 @@ void sigmoid_inplace(Tensor<T, R>& x) {
 
 template <typename T, int R>
 void sigmoid_forward(const Tensor<T, R>& x, Tensor<T, R>& y) {
-  ensure_dims(y, dims_of(x));
+  ensure_shape(y, dims_of(x));
   const T* a = x.data();
   T* b = y.data();
   detail::elementwise<T>(x.size(), [&](Index i) { b[i] = T(1) / (T(1) + std::exp(-a[i])); });
 }
 template <typename T, int R>
 void sigmoid_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& dx) {
-  check_dims(dx, dims_of(y), "sigmoid_backward: dx");
+  check_shape(dx, dims_of(y), "sigmoid_backward: dx");
   const T *o = y.data(), *g = dy.data();
   T* d = dx.data();
   detail::elementwise<T>(y.size(), [&](Index i) { d[i] += g[i] * o[i] * (T(1) - o[i]); });

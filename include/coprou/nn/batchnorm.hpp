@@ -61,9 +61,9 @@ class BatchNorm2d {
   void forward(const Tensor4<T>& x, Tensor4<T>& y, BatchNormCache<T>& cache) {
     const Index B = x.dimension(0), C = x.dimension(1), HW = x.dimension(2) * x.dimension(3);
     check(C == channels, "BatchNorm2d: input has ", C, " channels, expected ", channels);
-    ensure_dims(y, dims_of(x));
-    ensure_dims(cache.xhat, dims_of(x));
-    ensure_dims(cache.inv_std, {C});
+    ensure_shape(y, dims_of(x));
+    ensure_shape(cache.xhat, dims_of(x));
+    ensure_shape(cache.inv_std, {C});
     cache.training = training;
     const Index N = B * HW;
     if (training) check(N > 1, "BatchNorm2d: training needs more than one value per channel");
@@ -113,8 +113,8 @@ class BatchNorm2d {
 
   // dy [B,C,H,W]; accumulates into γ/β gradients and (if dx) dx.
   void backward(const Tensor4<T>& dy, Tensor4<T>* dx, const BatchNormCache<T>& cache) {
-    check_dims(dy, dims_of(cache.xhat), "BatchNorm2d backward: dy");
-    if (dx) check_dims(*dx, dims_of(cache.xhat), "BatchNorm2d backward: dx");
+    check_shape(dy, dims_of(cache.xhat), "BatchNorm2d backward: dy");
+    if (dx) check_shape(*dx, dims_of(cache.xhat), "BatchNorm2d backward: dx");
     const Index B = dy.dimension(0), C = dy.dimension(1), HW = dy.dimension(2) * dy.dimension(3);
     const Index N = B * HW;
     parallel_items(C, dy.size(), [&](int64_t c) {

@@ -73,7 +73,7 @@ class Conv2d {
     check(pad_mode == Padding::zeros || (padding < H && padding < W),
           "Conv2d: reflection padding ", padding, " needs an input larger than ", H, "x", W);
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
-    ensure_dims(y, {B, out_channels, Ho, Wo});
+    ensure_shape(y, {B, out_channels, Ho, Wo});
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     for (Index b = 0; b < B; ++b) {
       MatMap<T> Y(y.data() + b * out_channels * P, out_channels, P);
@@ -92,8 +92,8 @@ class Conv2d {
   void backward(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, Conv2dCache<T>& cache) {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3);
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
-    check_dims(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
-    if (dx) check_dims(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
+    check_shape(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
+    if (dx) check_shape(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     MatMap<T> dWm(weight.grad.data(), out_channels, K);
     for (Index b = 0; b < B; ++b) {

@@ -100,28 +100,28 @@ class DepthNet {
   /// given) dx.
   void backward(const Tensor4<T>& x, const std::array<const Tensor4<T>*, 4>& d_out, Tensor4<T>* dx,
                 DepthNetCache<T>& c) {
-    for (int i = 0; i < 5; ++i) zero_dims(c.d_feat[i], dims_of(c.enc.feature(i)));
-    for (int i = 0; i < 5; ++i) zero_dims(c.level[i].d_x, dims_of(c.level[i].x));
+    for (int i = 0; i < 5; ++i) resize_zero(c.d_feat[i], dims_of(c.enc.feature(i)));
+    for (int i = 0; i < 5; ++i) resize_zero(c.level[i].d_x, dims_of(c.level[i].x));
     for (int i = 0; i <= 4; ++i) {  // level 0 ran last, so its gradient is complete first
       auto& L = c.level[i];
       if (i < num_scales && d_out[i]) {
-        check_dims(*d_out[i], dims_of(L.out), "DepthNet backward: d_out");
-        zero_dims(L.d_dout, dims_of(L.out));
+        check_shape(*d_out[i], dims_of(L.out), "DepthNet backward: d_out");
+        resize_zero(L.d_dout, dims_of(L.out));
         sigmoid_backward(L.out, *d_out[i], L.d_dout);
         dispconv[i].backward(L.x, L.d_dout, &L.d_x, L.cd);
       }
-      zero_dims(L.d_t1, dims_of(L.x));
+      resize_zero(L.d_t1, dims_of(L.x));
       elu_backward(L.x, L.d_x, L.d_t1);
       const Tensor4<T>& cat = i > 0 ? L.cat : L.up;
-      zero_dims(L.d_up, dims_of(L.up));
+      resize_zero(L.d_up, dims_of(L.up));
       if (i > 0) {
-        zero_dims(L.d_cat, dims_of(L.cat));
+        resize_zero(L.d_cat, dims_of(L.cat));
         upconv[i][1].backward(cat, L.d_t1, &L.d_cat, L.c1);
         concat_channels_backward(L.d_cat, &L.d_up, &c.d_feat[i - 1], L.up.dimension(1));
       } else {
         upconv[i][1].backward(cat, L.d_t1, &L.d_up, L.c1);
       }
-      zero_dims(L.d_t0, dims_of(L.u));
+      resize_zero(L.d_t0, dims_of(L.u));
       upsample_nearest_backward(L.d_up, L.d_t0, 2);
       elu_mask_inplace(L.u, L.d_t0);
       const Tensor4<T>& in = i == 4 ? c.enc.feature(4) : c.level[i + 1].x;
@@ -137,8 +137,8 @@ template <typename T>
 void split_depth_sigma_forward(const Tensor4<T>& out, Tensor4<T>& depth, Tensor4<T>& sigma) {
   const Index B = out.dimension(0), HW = out.dimension(2) * out.dimension(3);
   check(out.dimension(1) == 2, "split_depth_sigma: expected 2 channels, got ", out.dimension(1));
-  ensure_dims(depth, {B, 1, out.dimension(2), out.dimension(3)});
-  ensure_dims(sigma, {B, 1, out.dimension(2), out.dimension(3)});
+  ensure_shape(depth, {B, 1, out.dimension(2), out.dimension(3)});
+  ensure_shape(sigma, {B, 1, out.dimension(2), out.dimension(3)});
   for (Index b = 0; b < B; ++b)
     for (Index i = 0; i < HW; ++i) {
       depth.data()[b * HW + i] = T(1) / (T(10) * out.data()[b * 2 * HW + i] + T(0.01));

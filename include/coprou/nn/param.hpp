@@ -44,32 +44,14 @@ struct same_type {  // a non-deduced context, so R comes from the tensor alone
 
 /// ensure_shape / resize_zero (core/tensor.hpp) with the shape given as a braced list:
 /// no allocation when the shape is unchanged.
-template <typename T, int R>
-void ensure_dims(Tensor<T, R>& t, const typename same_type<std::array<Index, R>>::type& dims) {
-  ensure_shape(t, dims);
-}
-template <typename T, int R>
-void zero_dims(Tensor<T, R>& t, const typename same_type<std::array<Index, R>>::type& dims) {
-  resize_zero(t, dims);
-}
-
-template <typename T, int R>
-void check_dims(const Tensor<T, R>& t, const typename same_type<std::array<Index, R>>::type& dims,
-                const std::string& name) {
-  // (core's check_shape cannot deduce its rank from a std::array argument: int vs size_t)
-  for (int i = 0; i < R; ++i)
-    if (dims[i] >= 0 && t.dimension(i) != dims[i])
-      fail(name, ": expected shape ", shape_string(dims), ", got ", shape_string(shape_of(t)));
-}
-
 /// A trainable tensor and its gradient, same shape.
 template <typename T, int Rank>
 struct Param {
   Tensor<T, Rank> value;
   Tensor<T, Rank> grad;
   void resize(const std::array<Index, Rank>& dims) {
-    zero_dims(value, dims);
-    zero_dims(grad, dims);
+    resize_zero(value, dims);
+    resize_zero(grad, dims);
   }
   void visit(const std::string& name, const ParamVisitor<T>& fn) {
     ParamRef<T> r;

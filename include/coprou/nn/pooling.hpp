@@ -33,7 +33,7 @@ struct MaxPool2d {
     check(padding * 2 <= kernel && H + 2 * padding >= kernel && W + 2 * padding >= kernel,
           "MaxPool2d: input ", H, "x", W, " too small for the window");
     const Index Ho = out_size(H), Wo = out_size(W);
-    ensure_dims(y, {B, C, Ho, Wo});
+    ensure_shape(y, {B, C, Ho, Wo});
     cache.argmax.resize(B, C, Ho, Wo);  // no reallocation when the size is unchanged
     cache.input_dims = dims_of(x);
     parallel_items(B * C, 9 * y.size(), [&](int64_t bc) {
@@ -66,8 +66,8 @@ struct MaxPool2d {
   // dy [B,C,Ho,Wo]; accumulates into dx [B,C,H,W].
   template <typename T>
   void backward(const Tensor4<T>& dy, Tensor4<T>& dx, const MaxPoolCache<T>& cache) const {
-    check_dims(dx, cache.input_dims, "MaxPool2d backward: dx");
-    check_dims(dy, dims_of(cache.argmax), "MaxPool2d backward: dy");
+    check_shape(dx, cache.input_dims, "MaxPool2d backward: dx");
+    check_shape(dy, dims_of(cache.argmax), "MaxPool2d backward: dy");
     const Index BC = dy.dimension(0) * dy.dimension(1), P = dy.dimension(2) * dy.dimension(3);
     const Index HW = cache.input_dims[2] * cache.input_dims[3];
     parallel_items(BC, dy.size(), [&](int64_t bc) {  // windows overlap only within one plane
@@ -84,7 +84,7 @@ struct MaxPool2d {
 template <typename T>
 void spatial_mean_forward(const Tensor4<T>& x, Tensor2<T>& y) {
   const Index B = x.dimension(0), C = x.dimension(1), HW = x.dimension(2) * x.dimension(3);
-  ensure_dims(y, {B, C});
+  ensure_shape(y, {B, C});
   for (Index bc = 0; bc < B * C; ++bc) {
     double s = 0;
     const T* p = x.data() + bc * HW;
@@ -96,7 +96,7 @@ void spatial_mean_forward(const Tensor4<T>& x, Tensor2<T>& y) {
 template <typename T>
 void spatial_mean_backward(const Tensor2<T>& dy, Tensor4<T>& dx) {
   const Index B = dx.dimension(0), C = dx.dimension(1), HW = dx.dimension(2) * dx.dimension(3);
-  check_dims(dy, {B, C}, "spatial_mean_backward: dy");
+  check_shape(dy, {B, C}, "spatial_mean_backward: dy");
   for (Index bc = 0; bc < B * C; ++bc) {
     const T g = dy.data()[bc] / T(HW);
     T* d = dx.data() + bc * HW;

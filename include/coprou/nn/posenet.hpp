@@ -68,21 +68,21 @@ class PoseNet {
 
   // d_pose [B,6]; accumulates into parameter gradients and (if given) dx [B,6,H,W].
   void backward(const Tensor4<T>& x, const Tensor2<T>& d_pose, Tensor4<T>* dx, PoseNetCache<T>& c) {
-    check_dims(d_pose, dims_of(c.pose), "PoseNet backward: d_pose");
-    ensure_dims(c.d_mean, dims_of(d_pose));
+    check_shape(d_pose, dims_of(c.pose), "PoseNet backward: d_pose");
+    ensure_shape(c.d_mean, dims_of(d_pose));
     for (Index i = 0; i < d_pose.size(); ++i) c.d_mean.data()[i] = d_pose.data()[i] * T(kPoseScale);
-    zero_dims(c.d_posemap, dims_of(c.posemap));
+    resize_zero(c.d_posemap, dims_of(c.posemap));
     spatial_mean_backward(c.d_mean, c.d_posemap);
-    zero_dims(c.d_pose1, dims_of(c.pose1));
+    resize_zero(c.d_pose1, dims_of(c.pose1));
     pose2.backward(c.pose1, c.d_posemap, &c.d_pose1, c.c3);
     relu_mask_inplace(c.pose1, c.d_pose1);
-    zero_dims(c.d_pose0, dims_of(c.pose0));
+    resize_zero(c.d_pose0, dims_of(c.pose0));
     pose1.backward(c.pose0, c.d_pose1, &c.d_pose0, c.c2);
     relu_mask_inplace(c.pose0, c.d_pose0);
-    zero_dims(c.d_squeeze, dims_of(c.squeeze));
+    resize_zero(c.d_squeeze, dims_of(c.squeeze));
     pose0.backward(c.squeeze, c.d_pose0, &c.d_squeeze, c.c1);
     relu_mask_inplace(c.squeeze, c.d_squeeze);
-    zero_dims(c.d_layer4, dims_of(c.enc.feature(4)));
+    resize_zero(c.d_layer4, dims_of(c.enc.feature(4)));
     squeeze.backward(c.enc.feature(4), c.d_squeeze, &c.d_layer4, c.c0);
     encoder.backward(x, {nullptr, nullptr, nullptr, nullptr, &c.d_layer4}, dx, c.enc);
   }

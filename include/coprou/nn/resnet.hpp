@@ -65,7 +65,7 @@ class BasicBlock {
     relu_inplace(c.a1);
     conv2.forward(c.a1, c.t2, c.c2);
     bn2.forward(c.t2, c.u2, c.b2);
-    ensure_dims(c.out, dims_of(c.u2));
+    ensure_shape(c.out, dims_of(c.u2));
     const T* id = x.data();
     if (has_downsample) {
       down_conv.forward(x, c.td, c.cd);
@@ -84,20 +84,20 @@ class BasicBlock {
 
   // d_out [B,C,Ho,Wo]; accumulates into parameter gradients and (if given) dx [B,Cin,H,W].
   void backward(const Tensor4<T>& x, const Tensor4<T>& d_out, Tensor4<T>* dx, BasicBlockCache<T>& c) {
-    ensure_dims(c.d_sum, dims_of(c.out));
+    ensure_shape(c.d_sum, dims_of(c.out));
     const T *o = c.out.data(), *g = d_out.data();
     T* ds = c.d_sum.data();
     detail::elementwise<T>(c.out.size(), [&](Index i) { ds[i] = o[i] > T(0) ? g[i] : T(0); });
-    zero_dims(c.d_t2, dims_of(c.t2));
+    resize_zero(c.d_t2, dims_of(c.t2));
     bn2.backward(c.d_sum, &c.d_t2, c.b2);
-    zero_dims(c.d_a1, dims_of(c.a1));
+    resize_zero(c.d_a1, dims_of(c.a1));
     conv2.backward(c.a1, c.d_t2, &c.d_a1, c.c2);
     relu_mask_inplace(c.a1, c.d_a1);
-    zero_dims(c.d_t1, dims_of(c.t1));
+    resize_zero(c.d_t1, dims_of(c.t1));
     bn1.backward(c.d_a1, &c.d_t1, c.b1);
     conv1.backward(x, c.d_t1, dx, c.c1);
     if (has_downsample) {
-      zero_dims(c.d_td, dims_of(c.td));
+      resize_zero(c.d_td, dims_of(c.td));
       down_bn.backward(c.d_sum, &c.d_td, c.bd);
       down_conv.backward(x, c.d_td, dx, c.cd);
     } else if (dx) {
@@ -174,25 +174,25 @@ class ResNetEncoder {
                 ResNetEncoderCache<T>& c) {
     auto add_into = [](Tensor4<T>& dst, const Tensor4<T>* src) {
       if (!src) return;
-      check_dims(*src, dims_of(dst), "ResNetEncoder backward: feature gradient");
+      check_shape(*src, dims_of(dst), "ResNetEncoder backward: feature gradient");
       T* d = dst.data();
       const T* s = src->data();
       detail::elementwise<T>(dst.size(), [&](Index i) { d[i] += s[i]; });
     };
-    zero_dims(c.d_block_out[7], dims_of(c.blocks[7].out));
+    resize_zero(c.d_block_out[7], dims_of(c.blocks[7].out));
     add_into(c.d_block_out[7], d_features[4]);
     for (int i = 7; i >= 1; --i) {
-      zero_dims(c.d_block_out[i - 1], dims_of(c.blocks[i - 1].out));
+      resize_zero(c.d_block_out[i - 1], dims_of(c.blocks[i - 1].out));
       if ((i - 1) % 2 == 1) add_into(c.d_block_out[i - 1], d_features[(i - 1) / 2 + 1]);
       blocks[i].backward(c.blocks[i - 1].out, c.d_block_out[i], &c.d_block_out[i - 1], c.blocks[i]);
     }
-    zero_dims(c.d_pool, dims_of(c.pool));
+    resize_zero(c.d_pool, dims_of(c.pool));
     blocks[0].backward(c.pool, c.d_block_out[0], &c.d_pool, c.blocks[0]);
-    zero_dims(c.d_stem, dims_of(c.stem));
+    resize_zero(c.d_stem, dims_of(c.stem));
     add_into(c.d_stem, d_features[0]);
     maxpool.backward(c.d_pool, c.d_stem, c.pool_cache);
     relu_mask_inplace(c.stem, c.d_stem);
-    zero_dims(c.d_conv1, dims_of(c.conv1_out));
+    resize_zero(c.d_conv1, dims_of(c.conv1_out));
     bn1.backward(c.d_stem, &c.d_conv1, c.b1);
     conv1.backward(x, c.d_conv1, dx, c.c1);
   }

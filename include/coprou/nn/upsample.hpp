@@ -25,7 +25,7 @@ template <typename T>
 void upsample_nearest_forward(const Tensor4<T>& x, Tensor4<T>& y, Index scale = 2) {
   const Index B = x.dimension(0), C = x.dimension(1), H = x.dimension(2), W = x.dimension(3);
   const Index Ho = H * scale, Wo = W * scale;
-  ensure_dims(y, {B, C, Ho, Wo});
+  ensure_shape(y, {B, C, Ho, Wo});
   parallel_items(B * C, y.size(), [&](int64_t bc) {
     const T* p = x.data() + bc * H * W;
     T* q = y.data() + bc * Ho * Wo;
@@ -37,7 +37,7 @@ void upsample_nearest_forward(const Tensor4<T>& x, Tensor4<T>& y, Index scale = 
 template <typename T>
 void upsample_nearest_backward(const Tensor4<T>& dy, Tensor4<T>& dx, Index scale = 2) {
   const Index H = dx.dimension(2), W = dx.dimension(3), Ho = H * scale, Wo = W * scale;
-  check_dims(dy, {dx.dimension(0), dx.dimension(1), Ho, Wo}, "upsample_nearest_backward: dy");
+  check_shape(dy, {dx.dimension(0), dx.dimension(1), Ho, Wo}, "upsample_nearest_backward: dy");
   parallel_items(dx.dimension(0) * dx.dimension(1), dy.size(), [&](int64_t bc) {
     const T* g = dy.data() + bc * Ho * Wo;
     T* d = dx.data() + bc * H * W;
@@ -85,7 +85,7 @@ void upsample_bilinear_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Ind
                                BilinearCache& cache) {
   const Index B = x.dimension(0), C = x.dimension(1), H = x.dimension(2), W = x.dimension(3);
   check(Ho > 0 && Wo > 0, "upsample_bilinear: empty output size");
-  ensure_dims(y, {B, C, Ho, Wo});
+  ensure_shape(y, {B, C, Ho, Wo});
   cache.update(H, W, Ho, Wo, align_corners);
   const auto& ty = cache.ty;
   const auto& tx = cache.tx;
@@ -152,7 +152,7 @@ void concat_channels_forward(const Tensor4<T>& a, const Tensor4<T>& b, Tensor4<T
   check(b.dimension(0) == B && b.dimension(2) == a.dimension(2) && b.dimension(3) == a.dimension(3),
         "concat_channels: shapes ", shape_string(shape_of(a)), " and ", shape_string(shape_of(b)),
         " differ outside the channel axis");
-  ensure_dims(y, {B, Ca + Cb, a.dimension(2), a.dimension(3)});
+  ensure_shape(y, {B, Ca + Cb, a.dimension(2), a.dimension(3)});
   for (Index n = 0; n < B; ++n) {
     std::copy(a.data() + n * Ca * HW, a.data() + (n + 1) * Ca * HW, y.data() + n * (Ca + Cb) * HW);
     std::copy(b.data() + n * Cb * HW, b.data() + (n + 1) * Cb * HW, y.data() + (n * (Ca + Cb) + Ca) * HW);
