@@ -2,6 +2,8 @@
 // preset (stop-gradient weights frozen, SPEC §3), property tests, and error tests.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
+
 #include "coprou/loss/objective.hpp"
 #include "coprou/testing/gradcheck.hpp"
 #include "loss_fixtures.hpp"
@@ -233,8 +235,49 @@ TEST_CASE("smoothness gradient on mean-normalised depth; scale invariance", "[sm
 }
 
 namespace {
-// The whole objective of a preset, d total / d every differentiable input, with the
-// stop-gradient weights frozen at their values at the base point (SPEC §3).
+// d total / d the named inputs of `d` (all differentiable ones when `names` is empty), checked
+// by central differences with the stop-gradient weights frozen at the base point (SPEC §3).
+// Tolerance 1e-4 with a floor of 1e-3·max|g|. The total is O(1), so a step h leaves a round-off
+// of ~1e-16/h in each difference: h = 1e-5 for depths and sigmas (each moves one pixel). Poses
+// move every pixel at once, so their step is 1e-7, to keep the bilinear cells (kinks of the
+// sampler) from changing inside the difference.
+void check_objective(const std::string& label, const LossConfig& cfg, fixtures::ObjectiveData<double>& d,
+                     std::vector<std::string> names = {}) {
+  Objective<double> objective(cfg);
+  objective.forward(d.inputs());
+  auto g = d.zero_grads(cfg.uses_sigma());
+  objective.backward(g);
+  objective.freeze_constant_weights();
+  auto total = [&] { return objective.forward(d.inputs()).total; };
+  struct Input {
+    std::string name;
+    double* x;
+    Index n;
+    const double* grad;
+  };
+  std::vector<Input> all{{"tgt_depth", d.tgt_depth.data(), d.tgt_depth.size(), d.d_tgt_depth.data()}};
+  if (cfg.uses_sigma()) all.push_back({"tgt_sigma", d.tgt_sigma.data(), d.tgt_sigma.size(), d.d_tgt_sigma.data()});
+  for (size_t k = 0; k < d.ref_img.size(); ++k) {
+    const std::string s = std::to_string(k);
+    all.push_back({"ref_depth_" + s, d.ref_depth[k].data(), d.ref_depth[k].size(), d.d_ref_depth[k].data()});
+    if (cfg.uses_sigma()) all.push_back({"ref_sigma_" + s, d.ref_sigma[k].data(), d.ref_sigma[k].size(), d.d_ref_sigma[k].data()});
+    all.push_back({"pose_" + s, d.pose[k].data(), d.pose[k].size(), d.d_pose[k].data()});
+    all.push_back({"pose_inv_" + s, d.pose_inv[k].data(), d.pose_inv[k].size(), d.d_pose_inv[k].data()});
+  }
+  size_t checked = 0;
+  for (const Input& in : all) {
+    if (!names.empty() && std::find(names.begin(), names.end(), in.name) == names.end()) continue;
+    testing::GradCheckOptions opts;
+    opts.tolerance = 1e-4;
+    opts.step = in.name.rfind("pose", 0) == 0 ? 1e-7 : 1e-5;
+    auto r = testing::check_gradient(label + " d total/d " + in.name, in.x, in.n, in.grad, total, opts);
+    INFO(r.str());
+    CHECK(r.ok);
+    ++checked;
+  }
+  CHECK(checked == (names.empty() ? all.size() : names.size()));
+}
+
 void check_preset(const std::string& preset, uint64_t seed) {
   LossConfig cfg = LossConfig::preset_config(preset);
   cfg.masked_mean.rule = MaskedMeanRule::plain;  // small inputs would fall below 5 % / 10000
@@ -248,31 +291,7 @@ void check_preset(const std::string& preset, uint64_t seed) {
     outside += 2 * 9 * 11 - t.stats.valid_inbounds;
   }
   REQUIRE(outside > 10);  // some pixels project outside the image
-  auto g = d.zero_grads(cfg.uses_sigma());
-  objective.backward(g);
-  objective.freeze_constant_weights();
-  auto total = [&] { return objective.forward(d.inputs()).total; };
-  // Tolerance 1e-4 with a floor of 1e-3·max|g|. The total is O(1), so a step h leaves a
-  // round-off of ~1e-16/h in each difference: h = 1e-5 for depths and sigmas (each moves one
-  // pixel). Poses move every pixel at once, so their step is 1e-7, to keep the bilinear cells
-  // (kinks of the sampler) from changing inside the difference.
-  auto run = [&](const std::string& name, double* x, Index n, const double* grad) {
-    testing::GradCheckOptions opts;
-    opts.tolerance = 1e-4;
-    opts.step = name.rfind("pose", 0) == 0 ? 1e-7 : 1e-5;
-    auto r = testing::check_gradient(preset + " d total/d " + name, x, n, grad, total, opts);
-    INFO(r.str());
-    CHECK(r.ok);
-  };
-  run("tgt_depth", d.tgt_depth.data(), d.tgt_depth.size(), d.d_tgt_depth.data());
-  if (cfg.uses_sigma()) run("tgt_sigma", d.tgt_sigma.data(), d.tgt_sigma.size(), d.d_tgt_sigma.data());
-  for (int k = 0; k < 2; ++k) {
-    const std::string s = std::to_string(k);
-    run("ref_depth_" + s, d.ref_depth[k].data(), d.ref_depth[k].size(), d.d_ref_depth[k].data());
-    if (cfg.uses_sigma()) run("ref_sigma_" + s, d.ref_sigma[k].data(), d.ref_sigma[k].size(), d.d_ref_sigma[k].data());
-    run("pose_" + s, d.pose[k].data(), d.pose[k].size(), d.d_pose[k].data());
-    run("pose_inv_" + s, d.pose_inv[k].data(), d.pose_inv[k].size(), d.d_pose_inv[k].data());
-  }
+  check_objective(preset, cfg, d);
 }
 }  // namespace
 
@@ -288,23 +307,7 @@ TEST_CASE("objective gradient: the constant self-discovered mask and no SSIM", "
   cfg.set("with_ssim", "off");
   cfg.masked_mean.rule = MaskedMeanRule::plain;
   auto d = fixtures::random_inputs(25, 1, 8, 10);
-  Objective<double> objective(cfg);
-  objective.forward(d.inputs());
-  auto g = d.zero_grads(true);
-  objective.backward(g);
-  objective.freeze_constant_weights();
-  auto total = [&] { return objective.forward(d.inputs()).total; };
-  testing::GradCheckOptions opts;
-  opts.tolerance = 1e-4;  // see check_preset
-  opts.step = 1e-5;
-  auto r = testing::check_gradient("with_mask d/d tgt_depth", d.tgt_depth.data(), d.tgt_depth.size(), d.d_tgt_depth.data(),
-                                   total, opts);
-  INFO(r.str());
-  CHECK(r.ok);
-  auto rs = testing::check_gradient("with_mask d/d ref_sigma_1", d.ref_sigma[1].data(), d.ref_sigma[1].size(),
-                                    d.d_ref_sigma[1].data(), total, opts);
-  INFO(rs.str());
-  CHECK(rs.ok);
+  check_objective("with_mask", cfg, d, {"tgt_depth", "ref_sigma_1"});
 }
 
 TEST_CASE("the stop-gradient is real: unfrozen finite differences differ", "[objective]") {
@@ -420,22 +423,5 @@ TEST_CASE("objective gradient with a 3-level pyramid (coprou-official)", "[objec
   Objective<double> objective(cfg);
   const LossValues v = objective.forward(d.inputs());
   CHECK(v.total != Approx(total1));  // the coarse levels contribute
-  auto g = d.zero_grads(true);
-  objective.backward(g);
-  objective.freeze_constant_weights();
-  auto total = [&] { return objective.forward(d.inputs()).total; };
-  testing::GradCheckOptions opts;
-  opts.tolerance = 1e-4;  // see check_preset
-  opts.step = 1e-5;
-  auto rd = testing::check_gradient("pyramid d/d tgt_depth", d.tgt_depth.data(), d.tgt_depth.size(), d.d_tgt_depth.data(), total, opts);
-  INFO(rd.str());
-  CHECK(rd.ok);
-  auto rs = testing::check_gradient("pyramid d/d ref_sigma_0", d.ref_sigma[0].data(), d.ref_sigma[0].size(),
-                                    d.d_ref_sigma[0].data(), total, opts);
-  INFO(rs.str());
-  CHECK(rs.ok);
-  opts.step = 1e-7;
-  auto rp = testing::check_gradient("pyramid d/d pose_1", d.pose[1].data(), d.pose[1].size(), d.d_pose[1].data(), total, opts);
-  INFO(rp.str());
-  CHECK(rp.ok);
+  check_objective("pyramid", cfg, d, {"tgt_depth", "ref_sigma_0", "pose_1"});
 }
