@@ -114,6 +114,19 @@ TEST_CASE("coprou loss errors are one line, exit non-zero, and write nothing", "
   CHECK(r.err.find("pose_inv_1.npy") != std::string::npos);
   CHECK(count_lines(r.err) == 1);
 
+  // A well-formed file with values the objective cannot take.
+  std::system(("cp " + dir + "/inputs/pose_inv_1.npy '" + bad + "/'").c_str());
+  std::vector<double> d(2 * 80 * 128, 5.0);
+  d[17] = -1.0;
+  coprou::write_npy(bad + "/tgt_depth.npy", d.data(), {2, 1, 80, 128});
+  r = run("loss --preset sc-depth --inputs " + bad);
+  CHECK(r.status != 0);
+  CHECK(r.err.find("tgt_depth.npy: element 17 is -1, must be positive") != std::string::npos);
+  d[17] = std::nan("");
+  coprou::write_npy(bad + "/tgt_depth.npy", d.data(), {2, 1, 80, 128});
+  r = run("loss --preset sc-depth --inputs " + bad);
+  CHECK(r.err.find("element 17 is not finite") != std::string::npos);
+
   r = run("loss --preset nonsense --inputs " + dir + "/inputs");
   CHECK(r.status != 0);
   CHECK(r.err.find("nonsense") != std::string::npos);

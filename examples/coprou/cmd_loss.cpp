@@ -1,4 +1,5 @@
 // coprou loss — evaluates the objective on .npy inputs and writes its gradients (SPEC §9).
+#include <cmath>
 #include <iostream>
 #include <memory>
 #include <set>
@@ -73,6 +74,24 @@ int run_typed(const coprou::LossConfig& cfg, const std::string& dir, const std::
       check(have_ref_sigma, need("ref_sigma_" + std::to_string(k)), ": missing input file");
   }
   for (Index b = 0; b < K.dimension(0); ++b) check_intrinsics(intrinsics_at(K, b), path("intrinsics"));
+  // Values the objective cannot take: non-finite anything, depth ≤ 0, and (with uncertainty) Σ ≤ 0.
+  auto check_values = [&](const T* v, Index n, const std::string& name, bool positive) {
+    for (Index i = 0; i < n; ++i) {
+      check(std::isfinite(static_cast<double>(v[i])), path(name), ": element ", i, " is not finite");
+      check(!positive || v[i] > T(0), path(name), ": element ", i, " is ", v[i], ", must be positive");
+    }
+  };
+  check_values(tgt_img.data(), tgt_img.size(), "tgt_img", false);
+  check_values(tgt_depth.data(), tgt_depth.size(), "tgt_depth", true);
+  if (tgt_sigma) check_values(tgt_sigma->data(), tgt_sigma->size(), "tgt_sigma", cfg.uses_sigma());
+  for (size_t k = 0; k < K_refs; ++k) {
+    const std::string s = std::to_string(k);
+    check_values(ref_img[k].data(), ref_img[k].size(), "ref_img_" + s, false);
+    check_values(ref_depth[k].data(), ref_depth[k].size(), "ref_depth_" + s, true);
+    check_values(pose[k].data(), pose[k].size(), "pose_" + s, false);
+    check_values(pose_inv[k].data(), pose_inv[k].size(), "pose_inv_" + s, false);
+    if (have_ref_sigma) check_values(ref_sigma[k].data(), ref_sigma[k].size(), "ref_sigma_" + s, cfg.uses_sigma());
+  }
 
   ObjectiveInputs<T> in;
   in.tgt_img = &tgt_img;
