@@ -5,6 +5,10 @@
 // posenet-infer: one evaluation-mode forward of a [1,6,H,W] pair.
 // posenet-train: one training step — zero the gradients, a training-mode forward of [B,6,H,W],
 // the loss ½|pose|², the backward pass through every parameter, one AdamW update.
+//   coprou-bench loss [--batch 4 --width 416 --height 128] [--preset coprou-official] [--scales 1]
+//                     [--repeats 5] [--threads 2]
+// loss: one forward and one backward of the whole objective (two references, both directions,
+// smoothness; float), gradients to every depth, uncertainty and pose.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -22,6 +26,7 @@
 
 #include "coprou/core/error.hpp"
 #include "coprou/core/rng.hpp"
+#include "coprou/loss/objective.hpp"
 #include "coprou/nn/optim.hpp"
 #include "coprou/nn/posenet.hpp"
 
@@ -157,12 +162,94 @@ int posenet_train(int argc, char** argv) {
   return 0;
 }
 
+int loss(int argc, char** argv) {
+  const auto a = parse(argc, argv, {"batch", "width", "height", "preset", "scales", "repeats", "threads"});
+  const long B = get(a, "batch", 4), W = get(a, "width", 416), H = get(a, "height", 128);
+  const int threads = set_threads(get(a, "threads", 2));
+  LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-official");
+  cfg.scales = static_cast<int>(get(a, "scales", 1));
+  // Smooth images, slanted depths, a forward motion: realistic masks and sample positions.
+  Rng rng(4);
+  auto image = [&](Tensor4<float>& t, double shift) {
+    t.resize(B, 3, H, W);
+    for (Index b = 0; b < B; ++b)
+      for (Index c = 0; c < 3; ++c)
+        for (Index y = 0; y < H; ++y)
+          for (Index x = 0; x < W; ++x)
+            t(b, c, y, x) = float(std::sin(0.11 * (x + shift) + c) * std::cos(0.07 * y) + 0.1 * rng.uniform(-1, 1));
+  };
+  auto map = [&](Tensor4<float>& t, double lo, double hi) {
+    t.resize(B, 1, H, W);
+    for (Index b = 0; b < B; ++b)
+      for (Index y = 0; y < H; ++y)
+        for (Index x = 0; x < W; ++x) t(b, 0, y, x) = float(lo + (hi - lo) * (double(y) / H) + 0.05 * rng.uniform());
+  };
+  Tensor4<float> tgt, depth, sigma, d_depth, d_sigma;
+  std::vector<Tensor4<float>> ref(2), ref_depth(2), ref_sigma(2), d_ref_depth(2), d_ref_sigma(2);
+  std::vector<Tensor2<float>> pose(2), pose_inv(2), d_pose(2), d_pose_inv(2);
+  image(tgt, 0);
+  map(depth, 30, 3);
+  map(sigma, 0.2, 0.6);
+  Tensor3<float> K(B, 3, 3);
+  K.setZero();
+  ObjectiveInputs<float> in;
+  ObjectiveGrads<float> g;
+  in.tgt_img = &tgt;
+  in.tgt_depth = &depth;
+  in.tgt_sigma = &sigma;
+  in.intrinsics = &K;
+  g.tgt_depth = &d_depth;
+  g.tgt_sigma = &d_sigma;
+  for (Index b = 0; b < B; ++b) {
+    K(b, 0, 0) = K(b, 1, 1) = float(0.58 * W);
+    K(b, 0, 2) = float(0.5 * W);
+    K(b, 1, 2) = float(0.5 * H);
+    K(b, 2, 2) = 1;
+  }
+  for (int k = 0; k < 2; ++k) {
+    image(ref[k], k == 0 ? -2.0 : 2.0);
+    map(ref_depth[k], 30, 3);
+    map(ref_sigma[k], 0.2, 0.6);
+    for (Tensor2<float>* p : {&pose[k], &pose_inv[k]}) {
+      p->resize(B, 6);
+      p->setZero();
+      for (Index b = 0; b < B; ++b) (*p)(b, 2) = float((k == 0) == (p == &pose[k]) ? 0.8 : -0.8);
+    }
+    in.ref_imgs.push_back(&ref[k]);
+    in.ref_depths.push_back(&ref_depth[k]);
+    in.ref_sigmas.push_back(&ref_sigma[k]);
+    in.poses.push_back(&pose[k]);
+    in.poses_inv.push_back(&pose_inv[k]);
+    g.ref_depths.push_back(&d_ref_depth[k]);
+    g.ref_sigmas.push_back(&d_ref_sigma[k]);
+    g.poses.push_back(&d_pose[k]);
+    g.poses_inv.push_back(&d_pose_inv[k]);
+  }
+  Objective<float> objective(cfg);
+  const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
+    resize_zero(d_depth, dims_of(depth));
+    resize_zero(d_sigma, dims_of(sigma));
+    for (int k = 0; k < 2; ++k) {
+      resize_zero(d_ref_depth[k], dims_of(ref_depth[k]));
+      resize_zero(d_ref_sigma[k], dims_of(ref_sigma[k]));
+      resize_zero(d_pose[k], dims_of(pose[k]));
+      resize_zero(d_pose_inv[k], dims_of(pose_inv[k]));
+    }
+    objective.forward(in);
+    objective.backward(g);
+  });
+  report("loss-" + cfg.preset + (cfg.scales > 1 ? "-s" + std::to_string(cfg.scales) : ""), B, W, H, threads, ms);
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   const std::string usage =
       "usage: coprou-bench posenet-infer [--width 832 --height 256] [--repeats 10] [--threads 2]\n"
-      "       coprou-bench posenet-train [--batch 4 --width 416 --height 128] [--repeats 5] [--threads 2]\n";
+      "       coprou-bench posenet-train [--batch 4 --width 416 --height 128] [--repeats 5] [--threads 2]\n"
+      "       coprou-bench loss [--batch 4 --width 416 --height 128] [--preset coprou-official] [--scales 1]\n"
+      "                         [--repeats 5] [--threads 2]\n";
   if (argc < 2 || std::string(argv[1]) == "--help") {
     std::cout << usage;
     return argc < 2 ? 1 : 0;
@@ -171,6 +258,7 @@ int main(int argc, char** argv) {
     const std::string cmd = argv[1];
     if (cmd == "posenet-infer") return posenet_infer(argc, argv);
     if (cmd == "posenet-train") return posenet_train(argc, argv);
+    if (cmd == "loss") return loss(argc, argv);
     fail("unknown subcommand '", cmd, "'");
   } catch (const std::exception& e) {
     std::cerr << "coprou-bench: error: " << e.what() << "\n";
