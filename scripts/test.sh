@@ -7,7 +7,7 @@ BUILD_DIR="${1:-build}"
 JOBS="${JOBS:-$(nproc)}"
 
 need=()
-for pkg in cmake g++ make libeigen3-dev catch2 nlohmann-json3-dev libstb-dev python3-numpy; do
+for pkg in cmake g++ make libeigen3-dev catch2 nlohmann-json3-dev libstb-dev; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 if [ "${#need[@]}" -gt 0 ]; then
