@@ -28,8 +28,7 @@ struct NpyArray {
 
 namespace detail {
 
-inline std::string npy_header_value(const std::string& header, const std::string& key,
-                                    const std::string& path) {
+inline std::string npy_header_value(const std::string& header, const std::string& key, const std::string& path) {
   const std::string quoted = "'" + key + "'";
   size_t pos = header.find(quoted);
   if (pos == std::string::npos) fail(path, ": .npy header has no '", key, "' key");
@@ -75,8 +74,7 @@ inline std::vector<int64_t> parse_shape_tuple(const std::string& tuple, const st
 inline NpyArray read_npy(const std::string& path) {
   const std::vector<char> bytes = read_file_bytes(path);
   static const char magic[] = "\x93NUMPY";
-  if (bytes.size() < 10 || std::memcmp(bytes.data(), magic, 6) != 0)
-    fail(path, ": not a .npy file (bad magic string)");
+  if (bytes.size() < 10 || std::memcmp(bytes.data(), magic, 6) != 0) fail(path, ": not a .npy file (bad magic string)");
   const int major = static_cast<unsigned char>(bytes[6]);
   size_t header_len = 0, offset = 0;
   if (major == 1) {
@@ -111,8 +109,8 @@ inline NpyArray read_npy(const std::string& path) {
   const int64_t n = arr.size();
   const size_t data_offset = offset + header_len;
   if (bytes.size() - data_offset != static_cast<size_t>(n) * item)
-    fail(path, ": .npy data size ", bytes.size() - data_offset, " bytes does not match shape ",
-         shape_string(arr.shape), " of ", descr, " (", static_cast<size_t>(n) * item, " bytes)");
+    fail(path, ": .npy data size ", bytes.size() - data_offset, " bytes does not match shape ", shape_string(arr.shape),
+         " of ", descr, " (", static_cast<size_t>(n) * item, " bytes)");
   arr.values.resize(static_cast<size_t>(n));
   const char* p = bytes.data() + data_offset;
   for (int64_t i = 0; i < n; ++i) {
@@ -131,8 +129,7 @@ inline NpyArray read_npy(const std::string& path) {
 
 /// Converts to a tensor of a fixed rank; `expected` (-1 = any) is checked, naming `path`.
 template <typename T, int Rank>
-Tensor<T, Rank> npy_to_tensor(const NpyArray& arr, const std::string& path,
-                              std::array<Index, Rank> expected = {}) {
+Tensor<T, Rank> npy_to_tensor(const NpyArray& arr, const std::string& path, std::array<Index, Rank> expected = {}) {
   if (arr.shape.size() != static_cast<size_t>(Rank))
     fail(path, ": expected a ", Rank, "-D array, got shape ", shape_string(arr.shape));
   std::array<Index, Rank> dims;
@@ -154,8 +151,7 @@ Tensor<T, Rank> read_npy_tensor(const std::string& path, std::array<Index, Rank>
 /// Writes `data` (C order) with the given shape as `<f4` (float) or `<f8` (double), atomically.
 template <typename T>
 void write_npy(const std::string& path, const T* data, const std::vector<int64_t>& shape) {
-  static_assert(std::is_same<T, float>::value || std::is_same<T, double>::value,
-                "write_npy writes float32 or float64");
+  static_assert(std::is_same<T, float>::value || std::is_same<T, double>::value, "write_npy writes float32 or float64");
   std::string header = "{'descr': '";
   header += std::is_same<T, float>::value ? "<f4" : "<f8";
   header += "', 'fortran_order': False, 'shape': (";

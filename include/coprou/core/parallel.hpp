@@ -32,4 +32,12 @@ void parallel_for(int64_t n, Fn&& fn, int64_t min_parallel = 2) {
   for (int64_t i = 0; i < n; ++i) fn(i);
 }
 
+/// Runs fn(begin, end) over [0, n) cut into fixed chunks of `grain` indices (the cut does not
+/// depend on the thread count). For elementwise loops over flat buffers.
+template <typename Fn>
+void parallel_range(int64_t n, Fn&& fn, int64_t grain = 16384) {
+  const int64_t chunks = (n + grain - 1) / grain;
+  parallel_for(chunks, [&](int64_t c) { fn(c * grain, c + 1 < chunks ? (c + 1) * grain : n); });
+}
+
 }  // namespace coprou

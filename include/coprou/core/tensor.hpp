@@ -3,15 +3,14 @@
 // GEMMs. Hot loops index the raw buffer; `Eigen::Map` wraps it for matrix products.
 #pragma once
 
+#include <Eigen/Dense>
 #include <array>
 #include <cstdint>
 #include <initializer_list>
 #include <sstream>
 #include <string>
-#include <vector>
-
-#include <Eigen/Dense>
 #include <unsupported/Eigen/CXX11/Tensor>
+#include <vector>
 
 #include "coprou/core/error.hpp"
 

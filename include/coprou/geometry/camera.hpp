@@ -39,7 +39,8 @@ Mat3<T> intrinsics_at(const Tensor3<T>& K, Index b) {
 /// Checks that K is a usable pinhole matrix (finite, positive focal lengths, last row 0 0 1).
 template <typename T>
 void check_intrinsics(const Mat3<T>& K, const std::string& name) {
-  for (int i = 0; i < 9; ++i) check(std::isfinite(static_cast<double>(K.data()[i])), name, ": intrinsics contain NaN or Inf");
+  for (int i = 0; i < 9; ++i)
+    check(std::isfinite(static_cast<double>(K.data()[i])), name, ": intrinsics contain NaN or Inf");
   check(K(0, 0) > 0 && K(1, 1) > 0, name, ": focal lengths must be positive");
   check(K(2, 0) == 0 && K(2, 1) == 0 && K(2, 2) == 1, name, ": the last row of K must be (0, 0, 1)");
 }

@@ -95,8 +95,7 @@ Mat3<T> axis_angle_to_rotation(const Vec3<T>& w, std::array<Mat3<T>, 3>* jac = n
 
 /// The pose vector `p` = [tx ty tz r0 r1 r2] as [R | t] (translation first, SPEC §2).
 template <typename T>
-RigidTransform<T> pose_vec2mat(const T* p, RotationParam param = RotationParam::euler,
-                               bool with_jacobian = true) {
+RigidTransform<T> pose_vec2mat(const T* p, RotationParam param = RotationParam::euler, bool with_jacobian = true) {
   RigidTransform<T> X;
   X.t = Vec3<T>(p[0], p[1], p[2]);
   std::array<Mat3<T>, 3>* jac = with_jacobian ? &X.dR : nullptr;

@@ -47,22 +47,22 @@ template <typename T>
 struct WarpCache {
   WarpOptions opts;
   Index B = 0, H = 0, W = 0;
-  Tensor3<T> ix, iy;              ///< [B,H,W] sampling position in pixels (meaningful where valid)
-  Tensor3<T> valid;               ///< [B,H,W] 1 / 0
-  Tensor3<T> computed_depth;      ///< [B,H,W] Z, the clamped projected depth
-  Tensor4<T> X_ref;               ///< [B,H,W,3] X' = R X + t
-  Tensor3<uint8_t> z_clamped;     ///< [B,H,W] 1 where c < min_depth (Z has no gradient)
-  Tensor3<int32_t> x0, y0;        ///< [B,H,W] the bilinear cell (floor of the position)
-  Tensor3<T> wx, wy;              ///< [B,H,W] fractional parts (weight of x0+1, y0+1)
+  Tensor3<T> ix, iy;                    ///< [B,H,W] sampling position in pixels (meaningful where valid)
+  Tensor3<T> valid;                     ///< [B,H,W] 1 / 0
+  Tensor3<T> computed_depth;            ///< [B,H,W] Z, the clamped projected depth
+  Tensor4<T> X_ref;                     ///< [B,H,W,3] X' = R X + t
+  Tensor3<uint8_t> z_clamped;           ///< [B,H,W] 1 where c < min_depth (Z has no gradient)
+  Tensor3<int32_t> x0, y0;              ///< [B,H,W] the bilinear cell (floor of the position)
+  Tensor3<T> wx, wy;                    ///< [B,H,W] fractional parts (weight of x0+1, y0+1)
   std::vector<RigidTransform<T>> pose;  ///< per batch item, with ∂R
   std::vector<Mat3<T>> K, K_inv;
-  std::vector<double> row_partials;     ///< [B·H·6] per-row pose-gradient partials, summed in order
+  std::vector<double> row_partials;  ///< [B·H·6] per-row pose-gradient partials, summed in order
 };
 
 /// Fills `cache` from the target depth [B,1,H,W], pose vectors [B,6] and intrinsics [B,3,3].
 template <typename T>
-void warp_forward(const Tensor4<T>& tgt_depth, const Tensor2<T>& pose, const Tensor3<T>& K,
-                  const WarpOptions& opts, WarpCache<T>& cache) {
+void warp_forward(const Tensor4<T>& tgt_depth, const Tensor2<T>& pose, const Tensor3<T>& K, const WarpOptions& opts,
+                  WarpCache<T>& cache) {
   const Index B = tgt_depth.dimension(0), H = tgt_depth.dimension(2), W = tgt_depth.dimension(3);
   check_shape<T, 4>(tgt_depth, {B, 1, H, W}, "depth");
   check_shape<T, 2>(pose, {B, 6}, "pose");
@@ -173,8 +173,8 @@ void sample_forward(const Tensor4<T>& src, const WarpCache<T>& cache, Tensor4<T>
 /// and into d_ix, d_iy [B,H,W] (may be null). The derivative with respect to the position is
 /// that of the bilinear cell chosen by floor, as in grid_sample.
 template <typename T>
-void sample_backward(const Tensor4<T>& src, const WarpCache<T>& cache, const Tensor4<T>& d_out,
-                     Tensor4<T>* d_src, Tensor3<T>* d_ix, Tensor3<T>* d_iy) {
+void sample_backward(const Tensor4<T>& src, const WarpCache<T>& cache, const Tensor4<T>& d_out, Tensor4<T>* d_src,
+                     Tensor3<T>* d_ix, Tensor3<T>* d_iy) {
   const Index B = cache.B, C = src.dimension(1), H = cache.H, W = cache.W;
   check_shape<T, 4>(d_out, {B, C, H, W}, "d_sampled");
   if (d_src) {
@@ -231,8 +231,8 @@ void sample_backward(const Tensor4<T>& src, const WarpCache<T>& cache, const Ten
 /// (both accumulated; either may be null). Replaced (`official`) coordinates and a clamped Z
 /// carry no gradient.
 template <typename T>
-void warp_backward(const Tensor4<T>& tgt_depth, WarpCache<T>& cache, const Tensor3<T>* d_ix,
-                   const Tensor3<T>* d_iy, const Tensor3<T>* d_Z, Tensor4<T>* d_depth, Tensor2<T>* d_pose) {
+void warp_backward(const Tensor4<T>& tgt_depth, WarpCache<T>& cache, const Tensor3<T>* d_ix, const Tensor3<T>* d_iy,
+                   const Tensor3<T>* d_Z, Tensor4<T>* d_depth, Tensor2<T>* d_pose) {
   const Index B = cache.B, H = cache.H, W = cache.W;
   const bool official = cache.opts.sampling == Sampling::official;
   // ∂ix/∂u: W/(W−1) in `official` (ix = u·W/(W−1) − ½), 1 in `exact`.

@@ -52,7 +52,7 @@ struct LossConfig {
   bool auto_mask = true;
   bool clamp_l1 = false;  ///< clamp |I_t − Ĩ| to [0, 1] (SC-Depth)
   bool with_ssim = true;
-  double alpha = 0.85;    ///< r = (1−α)·L1 + α·ssim_loss
+  double alpha = 0.85;  ///< r = (1−α)·L1 + α·ssim_loss
   SsimOptions ssim;
   double sigma_min = 0, sigma_max = 1;  ///< clamp of the warped reference uncertainty
   MaskedMeanOptions masked_mean;
@@ -100,40 +100,62 @@ struct LossConfig {
   void set(const std::string& key, const std::string& value) {
     auto number = [&](double& dst) { dst = parse_number(value, "loss option " + key); };
     auto boolean = [&](bool& dst) {
-      if (value == "on" || value == "true" || value == "1") dst = true;
-      else if (value == "off" || value == "false" || value == "0") dst = false;
-      else fail("loss option ", key, ": expected on/off, got '", value, "'");
+      if (value == "on" || value == "true" || value == "1")
+        dst = true;
+      else if (value == "off" || value == "false" || value == "0")
+        dst = false;
+      else
+        fail("loss option ", key, ": expected on/off, got '", value, "'");
     };
-    if (key == "sampling") warp.sampling = parse_sampling(value);
-    else if (key == "rotation") warp.rotation = parse_rotation_param(value);
-    else if (key == "uncertainty") uncertainty = parse_uncertainty(value);
-    else if (key == "geometry_weighting") geometry_weighting = parse_geometry_weighting(value);
-    else if (key == "self_mask") self_mask = parse_self_mask(value);
-    else if (key == "auto_mask") boolean(auto_mask);
-    else if (key == "clamp_l1") boolean(clamp_l1);
-    else if (key == "with_ssim") boolean(with_ssim);
-    else if (key == "masked_mean") masked_mean.rule = parse_masked_mean_rule(value);
-    else if (key == "fraction_threshold") number(masked_mean.fraction_threshold);
-    else if (key == "count_threshold") number(masked_mean.count_threshold);
-    else if (key == "alpha") number(alpha);
-    else if (key == "ssim_c1") number(ssim.C1);
-    else if (key == "ssim_c2") number(ssim.C2);
-    else if (key == "w_photo") number(w_photo);
-    else if (key == "w_geo") number(w_geo);
-    else if (key == "w_smooth") number(w_smooth);
-    else if (key == "min_depth") number(warp.min_depth);
+    if (key == "sampling")
+      warp.sampling = parse_sampling(value);
+    else if (key == "rotation")
+      warp.rotation = parse_rotation_param(value);
+    else if (key == "uncertainty")
+      uncertainty = parse_uncertainty(value);
+    else if (key == "geometry_weighting")
+      geometry_weighting = parse_geometry_weighting(value);
+    else if (key == "self_mask")
+      self_mask = parse_self_mask(value);
+    else if (key == "auto_mask")
+      boolean(auto_mask);
+    else if (key == "clamp_l1")
+      boolean(clamp_l1);
+    else if (key == "with_ssim")
+      boolean(with_ssim);
+    else if (key == "masked_mean")
+      masked_mean.rule = parse_masked_mean_rule(value);
+    else if (key == "fraction_threshold")
+      number(masked_mean.fraction_threshold);
+    else if (key == "count_threshold")
+      number(masked_mean.count_threshold);
+    else if (key == "alpha")
+      number(alpha);
+    else if (key == "ssim_c1")
+      number(ssim.C1);
+    else if (key == "ssim_c2")
+      number(ssim.C2);
+    else if (key == "w_photo")
+      number(w_photo);
+    else if (key == "w_geo")
+      number(w_geo);
+    else if (key == "w_smooth")
+      number(w_smooth);
+    else if (key == "min_depth")
+      number(warp.min_depth);
     else if (key == "scales") {
       const long long n = parse_integer(value, "loss option scales");
       check(n >= 1 && n <= 6, "loss option scales: expected 1 to 6 levels, got ", n);
       scales = static_cast<int>(n);
-    }
-    else fail("unknown loss option '", key, "'");
+    } else
+      fail("unknown loss option '", key, "'");
   }
 
   static std::vector<std::string> option_names() {
-    return {"sampling", "rotation", "uncertainty", "geometry_weighting", "self_mask", "auto_mask",
-            "clamp_l1", "with_ssim", "masked_mean", "fraction_threshold", "count_threshold", "alpha",
-            "ssim_c1", "ssim_c2", "w_photo", "w_geo", "w_smooth", "min_depth", "scales"};
+    return {
+        "sampling",  "rotation",    "uncertainty",        "geometry_weighting", "self_mask", "auto_mask", "clamp_l1",
+        "with_ssim", "masked_mean", "fraction_threshold", "count_threshold",    "alpha",     "ssim_c1",   "ssim_c2",
+        "w_photo",   "w_geo",       "w_smooth",           "min_depth",          "scales"};
   }
 };
 

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "coprou/core/error.hpp"
+#include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
 
 namespace coprou {
@@ -43,20 +44,21 @@ void auto_mask_forward(bool enabled, const Tensor4<T>& tgt, const Tensor4<T>& re
                        const Tensor3<T>& valid, Tensor4<T>& mask) {
   const Index B = tgt.dimension(0), C = tgt.dimension(1), H = tgt.dimension(2), W = tgt.dimension(3);
   ensure_shape(mask, std::array<Index, 4>{B, 1, H, W});
-  for (Index b = 0; b < B; ++b)
-    for (Index y = 0; y < H; ++y)
-      for (Index x = 0; x < W; ++x) {
-        T m = valid(b, y, x);
-        if (enabled && m != T(0)) {
-          T warped = 0, identity = 0;
-          for (Index c = 0; c < C; ++c) {
-            warped += warped_l1(b, c, y, x);
-            identity += std::abs(tgt(b, c, y, x) - ref(b, c, y, x));
-          }
-          m = (warped / T(C) < identity / T(C)) ? T(1) : T(0);
+  parallel_for(B * H, [&](int64_t row) {
+    const Index b = row / H, y = row % H;
+    for (Index x = 0; x < W; ++x) {
+      T m = valid(b, y, x);
+      if (enabled && m != T(0)) {
+        T warped = 0, identity = 0;
+        for (Index c = 0; c < C; ++c) {
+          warped += warped_l1(b, c, y, x);
+          identity += std::abs(tgt(b, c, y, x) - ref(b, c, y, x));
         }
-        mask(b, 0, y, x) = m;
+        m = (warped / T(C) < identity / T(C)) ? T(1) : T(0);
       }
+      mask(b, 0, y, x) = m;
+    }
+  });
 }
 
 /// Σ(V·M)/Σ M_expanded for V [B,C,H,W], M [B,1,H,W]; sums in double, in a fixed order.
@@ -98,13 +100,11 @@ void masked_mean_backward(const Tensor4<T>& M, const MaskedMean& mean, double d_
   if (!mean.taken || d_mean == 0.0) return;
   const Index B = d_V.dimension(0), C = d_V.dimension(1), plane = d_V.dimension(2) * d_V.dimension(3);
   const T scale = static_cast<T>(d_mean / mean.expanded_count);
-  for (Index b = 0; b < B; ++b) {
-    const T* mp = &M(b, 0, 0, 0);
-    for (Index c = 0; c < C; ++c) {
-      T* gp = &d_V(b, c, 0, 0);
-      for (Index i = 0; i < plane; ++i) gp[i] += scale * mp[i];
-    }
-  }
+  parallel_for(B * C, [&](int64_t bc) {
+    const T* mp = &M(bc / C, 0, 0, 0);
+    T* gp = &d_V(bc / C, bc % C, 0, 0);
+    for (Index i = 0; i < plane; ++i) gp[i] += scale * mp[i];
+  });
 }
 
 }  // namespace coprou

@@ -26,10 +26,10 @@ namespace coprou {
 
 template <typename T>
 struct ObjectiveInputs {
-  const Tensor4<T>* tgt_img = nullptr;     ///< [B,3,H,W]
-  const Tensor3<T>* intrinsics = nullptr;  ///< [B,3,3]
-  const Tensor4<T>* tgt_depth = nullptr;   ///< [B,1,H,W]
-  const Tensor4<T>* tgt_sigma = nullptr;   ///< [B,1,H,W]; may be null without uncertainty
+  const Tensor4<T>* tgt_img = nullptr;                              ///< [B,3,H,W]
+  const Tensor3<T>* intrinsics = nullptr;                           ///< [B,3,3]
+  const Tensor4<T>* tgt_depth = nullptr;                            ///< [B,1,H,W]
+  const Tensor4<T>* tgt_sigma = nullptr;                            ///< [B,1,H,W]; may be null without uncertainty
   std::vector<const Tensor4<T>*> ref_imgs, ref_depths, ref_sigmas;  ///< one per reference k
   std::vector<const Tensor2<T>*> poses, poses_inv;                  ///< [B,6] t→k and k→t
 };
@@ -185,7 +185,8 @@ class Objective {
     }
     v.smoothness_terms.push_back(smoothness_forward(*in.tgt_depth, *in.tgt_img, smooth_[0], cfg_.smooth_eps));
     for (size_t k = 0; k < K; ++k)
-      v.smoothness_terms.push_back(smoothness_forward(*in.ref_depths[k], *in.ref_imgs[k], smooth_[k + 1], cfg_.smooth_eps));
+      v.smoothness_terms.push_back(
+          smoothness_forward(*in.ref_depths[k], *in.ref_imgs[k], smooth_[k + 1], cfg_.smooth_eps));
     for (double s : v.smoothness_terms) v.smoothness += s;
     v.total = cfg_.w_photo * v.photometric + cfg_.w_smooth * v.smoothness + cfg_.w_geo * v.geometry;
     return v;
@@ -209,9 +210,9 @@ class Objective {
     const double ds = d_total * cfg_.w_smooth;
     if (g.tgt_depth) smoothness_backward(*in_.tgt_depth, smooth_[0], ds, *g.tgt_depth, cfg_.smooth_eps);
     for (size_t k = 0; k < K; ++k)
-      if (Tensor4<T>* d = at(g.ref_depths, k)) smoothness_backward(*in_.ref_depths[k], smooth_[k + 1], ds, *d, cfg_.smooth_eps);
+      if (Tensor4<T>* d = at(g.ref_depths, k))
+        smoothness_backward(*in_.ref_depths[k], smooth_[k + 1], ds, *d, cfg_.smooth_eps);
   }
-
 
  public:
   const PairwiseTerm<T>& term(size_t i) const { return terms_.at(i); }
@@ -248,7 +249,8 @@ class Objective {
           "loss: every reference k needs ref_img_k, ref_depth_k, pose_k and pose_inv_k");
     for (size_t k = 0; k < K; ++k) {
       const std::string s = std::to_string(k);
-      check(in.ref_imgs[k] && in.ref_depths[k] && in.poses[k] && in.poses_inv[k], "loss: reference ", k, " is incomplete");
+      check(in.ref_imgs[k] && in.ref_depths[k] && in.poses[k] && in.poses_inv[k], "loss: reference ", k,
+            " is incomplete");
       check_shape<T, 4>(*in.ref_imgs[k], {B, 3, H, W}, "ref_img_" + s);
       check_shape<T, 4>(*in.ref_depths[k], {B, 1, H, W}, "ref_depth_" + s);
       check_shape<T, 2>(*in.poses[k], {B, 6}, "pose_" + s);

@@ -21,14 +21,14 @@ namespace coprou {
 
 template <typename T>
 struct PairwiseInputs {
-  const Tensor4<T>* tgt_img = nullptr;    ///< [B,3,H,W] I_T
-  const Tensor4<T>* ref_img = nullptr;    ///< [B,3,H,W] I_S
-  const Tensor4<T>* tgt_depth = nullptr;  ///< [B,1,H,W] D_T
-  const Tensor4<T>* ref_depth = nullptr;  ///< [B,1,H,W] D_S
-  const Tensor4<T>* tgt_sigma = nullptr;  ///< [B,1,H,W] Σ_T (unused without uncertainty)
-  const Tensor4<T>* ref_sigma = nullptr;  ///< [B,1,H,W] Σ_S (read only in `combined`)
-  const Tensor2<T>* pose = nullptr;       ///< [B,6] T → S
-  const Tensor3<T>* intrinsics = nullptr; ///< [B,3,3]
+  const Tensor4<T>* tgt_img = nullptr;     ///< [B,3,H,W] I_T
+  const Tensor4<T>* ref_img = nullptr;     ///< [B,3,H,W] I_S
+  const Tensor4<T>* tgt_depth = nullptr;   ///< [B,1,H,W] D_T
+  const Tensor4<T>* ref_depth = nullptr;   ///< [B,1,H,W] D_S
+  const Tensor4<T>* tgt_sigma = nullptr;   ///< [B,1,H,W] Σ_T (unused without uncertainty)
+  const Tensor4<T>* ref_sigma = nullptr;   ///< [B,1,H,W] Σ_S (read only in `combined`)
+  const Tensor2<T>* pose = nullptr;        ///< [B,6] T → S
+  const Tensor3<T>* intrinsics = nullptr;  ///< [B,3,3]
 };
 
 /// Gradient destinations (accumulated; any may be null).
@@ -52,7 +52,8 @@ class PairwiseTerm {
  public:
   WarpCache<T> warp;
   Tensor4<T> warped_img, warped_depth, warped_sigma_raw, warped_sigma;  // Ĩ, D̃, Σ̃ before/after clamp
-  Tensor4<T> l1, ssim_loss, r, r_weighted, sigma_eff, photo_map, diff, geo_weight, geo_map, mask;  // photo_map: with σ only
+  Tensor4<T> l1, ssim_loss, r, r_weighted, sigma_eff, photo_map, diff, geo_weight, geo_map,
+      mask;  // photo_map: with σ only
   SsimCache<T> ssim_cache;
 
   /// Gradient checks of a preset with a stop-gradient (SPEC §3): `freeze()` records the current
@@ -78,8 +79,8 @@ class PairwiseTerm {
       clamp_forward(warped_sigma_raw, static_cast<T>(cfg.sigma_min), static_cast<T>(cfg.sigma_max), warped_sigma);
     }
     if (cfg.with_ssim) ssim_forward(I_T, warped_img, cfg.ssim, ssim_cache, ssim_loss);
-    residual_forward(I_T, warped_img, cfg.with_ssim ? &ssim_loss : nullptr, static_cast<T>(cfg.alpha), cfg.clamp_l1,
-                     l1, r);
+    residual_forward(I_T, warped_img, cfg.with_ssim ? &ssim_loss : nullptr, static_cast<T>(cfg.alpha), cfg.clamp_l1, l1,
+                     r);
     auto_mask_forward(cfg.auto_mask, I_T, I_S, l1, warp.valid, mask);
     geometry_diff_forward(warp.computed_depth, warped_depth, diff);
 
@@ -90,13 +91,13 @@ class PairwiseTerm {
     self_weight_frozen_ = freeze_self;
     const Tensor4<T>& self_w = self_used_weight();
     ensure_shape(r_weighted, dims_of(r));
-    for (Index b = 0; b < B; ++b)
-      for (Index c = 0; c < C; ++c) {
-        const T* rp = &r(b, c, 0, 0);
-        const T* wp = &self_w(b, 0, 0, 0);
-        T* op = &r_weighted(b, c, 0, 0);
-        for (Index i = 0; i < plane; ++i) op[i] = cfg.self_mask == SelfMask::off ? rp[i] : rp[i] * wp[i];
-      }
+    parallel_for(B * C, [&](int64_t bc) {
+      const Index b = bc / C, c = bc % C;
+      const T* rp = &r(b, c, 0, 0);
+      const T* wp = &self_w(b, 0, 0, 0);
+      T* op = &r_weighted(b, c, 0, 0);
+      for (Index i = 0; i < plane; ++i) op[i] = cfg.self_mask == SelfMask::off ? rp[i] : rp[i] * wp[i];
+    });
     if (cfg.uses_sigma()) {
       sigma_eff_forward(cfg.uncertainty, *in.tgt_sigma, combined ? &warped_sigma : nullptr, sigma_eff);
       laplace_nll_forward(r_weighted, sigma_eff, photo_map);
@@ -144,22 +145,25 @@ class PairwiseTerm {
     // r_weighted = r·(1 − diff) → r, and diff when the mask keeps its gradient
     resize_zero(d_diff_, map_dims);
     resize_zero(d_r_, img_dims);
+    // Chunks of one image's pixels with the channels inside, so d_diff sums without races.
     for (Index b = 0; b < B; ++b)
-      for (Index c = 0; c < C; ++c) {
-        const T* gp = &d_rw(b, c, 0, 0);
-        const T* rp = &r(b, c, 0, 0);
-        const T* wp = &self_used_weight()(b, 0, 0, 0);
-        T* dr = &d_r_(b, c, 0, 0);
-        T* dd = &d_diff_(b, 0, 0, 0);
-        for (Index i = 0; i < plane; ++i) {
-          if (cfg.self_mask == SelfMask::off) {
-            dr[i] += gp[i];
-          } else {
-            dr[i] += gp[i] * wp[i];
-            if (cfg.self_mask == SelfMask::with_gradient) dd[i] -= gp[i] * rp[i];
+      parallel_range(plane, [&](Index i0, Index i1) {
+        for (Index c = 0; c < C; ++c) {
+          const T* gp = &d_rw(b, c, 0, 0);
+          const T* rp = &r(b, c, 0, 0);
+          const T* wp = &self_used_weight()(b, 0, 0, 0);
+          T* dr = &d_r_(b, c, 0, 0);
+          T* dd = &d_diff_(b, 0, 0, 0);
+          for (Index i = i0; i < i1; ++i) {
+            if (cfg.self_mask == SelfMask::off) {
+              dr[i] += gp[i];
+            } else {
+              dr[i] += gp[i] * wp[i];
+              if (cfg.self_mask == SelfMask::with_gradient) dd[i] -= gp[i] * rp[i];
+            }
           }
         }
-      }
+      });
     // geometry map = diff · w, w constant
     for (Index i = 0; i < diff.size(); ++i) d_diff_.data()[i] += d_geo_map_.data()[i] * geo_weight.data()[i];
 

@@ -39,31 +39,33 @@ void residual_forward(const Tensor4<T>& tgt, const Tensor4<T>& warped, const Ten
   check_shape<T, 4>(warped, dims, "residual: warped image");
   ensure_shape(l1, dims);
   ensure_shape(r, dims);
-  const Index n = tgt.size();
-  for (Index i = 0; i < n; ++i) {
-    T d = std::abs(tgt.data()[i] - warped.data()[i]);
-    if (clamp_l1 && d > T(1)) d = T(1);
-    l1.data()[i] = d;
-    r.data()[i] = ssim_loss ? (T(1) - alpha) * d + alpha * ssim_loss->data()[i] : d;
-  }
+  parallel_range(tgt.size(), [&](Index i0, Index i1) {
+    for (Index i = i0; i < i1; ++i) {
+      T d = std::abs(tgt.data()[i] - warped.data()[i]);
+      if (clamp_l1 && d > T(1)) d = T(1);
+      l1.data()[i] = d;
+      r.data()[i] = ssim_loss ? (T(1) - alpha) * d + alpha * ssim_loss->data()[i] : d;
+    }
+  });
 }
 
 /// Accumulates ∂L/∂Ĩ into d_warped and ∂L/∂ssim_loss into d_ssim (may be null).
 template <typename T>
 void residual_backward(const Tensor4<T>& tgt, const Tensor4<T>& warped, bool has_ssim, T alpha, bool clamp_l1,
                        const Tensor4<T>& d_r, Tensor4<T>& d_warped, Tensor4<T>* d_ssim) {
-  const Index n = tgt.size();
   const T w_l1 = has_ssim ? T(1) - alpha : T(1);
-  for (Index i = 0; i < n; ++i) {
-    const T g = d_r.data()[i];
-    const T diff = tgt.data()[i] - warped.data()[i];
-    // forward: L1 = |I_t − Ĩ| → ∂L1/∂Ĩ = −sign(I_t − Ĩ); the clamp at 1 stops it above 1
-    if (!(clamp_l1 && std::abs(diff) > T(1))) {
-      const T s = diff > T(0) ? T(1) : (diff < T(0) ? T(-1) : T(0));
-      d_warped.data()[i] -= w_l1 * g * s;
+  parallel_range(tgt.size(), [&](Index i0, Index i1) {
+    for (Index i = i0; i < i1; ++i) {
+      const T g = d_r.data()[i];
+      const T diff = tgt.data()[i] - warped.data()[i];
+      // forward: L1 = |I_t − Ĩ| → ∂L1/∂Ĩ = −sign(I_t − Ĩ); the clamp at 1 stops it above 1
+      if (!(clamp_l1 && std::abs(diff) > T(1))) {
+        const T s = diff > T(0) ? T(1) : (diff < T(0) ? T(-1) : T(0));
+        d_warped.data()[i] -= w_l1 * g * s;
+      }
+      if (d_ssim && has_ssim) d_ssim->data()[i] += alpha * g;
     }
-    if (d_ssim && has_ssim) d_ssim->data()[i] += alpha * g;
-  }
+  });
 }
 
 /// out = clamp(in, lo, hi) elementwise (the warped uncertainty is clamped to [0, 1]).
@@ -123,13 +125,13 @@ void laplace_nll_forward(const Tensor4<T>& r, const Tensor4<T>& sigma, Tensor4<T
   check_shape<T, 4>(sigma, {B, 1, H, W}, "laplace_nll: sigma");
   ensure_shape(out, dims_of(r));
   const Index plane = H * W;
-  for (Index b = 0; b < B; ++b)
-    for (Index c = 0; c < C; ++c) {
-      const T* rp = &r(b, c, 0, 0);
-      const T* sp = &sigma(b, 0, 0, 0);
-      T* op = &out(b, c, 0, 0);
-      for (Index i = 0; i < plane; ++i) op[i] = rp[i] / sp[i] + std::log(sp[i]);
-    }
+  parallel_for(B * C, [&](int64_t bc) {
+    const Index b = bc / C, c = bc % C;
+    const T* rp = &r(b, c, 0, 0);
+    const T* sp = &sigma(b, 0, 0, 0);
+    T* op = &out(b, c, 0, 0);
+    for (Index i = 0; i < plane; ++i) op[i] = rp[i] / sp[i] + std::log(sp[i]);
+  });
 }
 
 /// Accumulates ∂L/∂r and ∂L/∂σ (σ's gradient summed over the channels it was broadcast to).
@@ -137,19 +139,22 @@ template <typename T>
 void laplace_nll_backward(const Tensor4<T>& r, const Tensor4<T>& sigma, const Tensor4<T>& d_out, Tensor4<T>* d_r,
                           Tensor4<T>* d_sigma) {
   const Index B = r.dimension(0), C = r.dimension(1), plane = r.dimension(2) * r.dimension(3);
+  // Chunks of one image's pixels, channels inside: σ's gradient sums over channels without races.
   for (Index b = 0; b < B; ++b)
-    for (Index c = 0; c < C; ++c) {
-      const T* rp = &r(b, c, 0, 0);
-      const T* sp = &sigma(b, 0, 0, 0);
-      const T* gp = &d_out(b, c, 0, 0);
-      T* dr = d_r ? &(*d_r)(b, c, 0, 0) : nullptr;
-      T* ds = d_sigma ? &(*d_sigma)(b, 0, 0, 0) : nullptr;
-      for (Index i = 0; i < plane; ++i) {
-        // forward: r/σ + log σ → ∂/∂r = 1/σ, ∂/∂σ = 1/σ − r/σ²
-        if (dr) dr[i] += gp[i] / sp[i];
-        if (ds) ds[i] += gp[i] * (T(1) / sp[i] - rp[i] / (sp[i] * sp[i]));
+    parallel_range(plane, [&](Index i0, Index i1) {
+      for (Index c = 0; c < C; ++c) {
+        const T* rp = &r(b, c, 0, 0);
+        const T* sp = &sigma(b, 0, 0, 0);
+        const T* gp = &d_out(b, c, 0, 0);
+        T* dr = d_r ? &(*d_r)(b, c, 0, 0) : nullptr;
+        T* ds = d_sigma ? &(*d_sigma)(b, 0, 0, 0) : nullptr;
+        for (Index i = i0; i < i1; ++i) {
+          // forward: r/σ + log σ → ∂/∂r = 1/σ, ∂/∂σ = 1/σ − r/σ²
+          if (dr) dr[i] += gp[i] / sp[i];
+          if (ds) ds[i] += gp[i] * (T(1) / sp[i] - rp[i] / (sp[i] * sp[i]));
+        }
       }
-    }
+    });
 }
 
 }  // namespace coprou

@@ -74,12 +74,14 @@ void smoothness_backward(const Tensor4<T>& depth, const SmoothnessCache<T>& cach
       for (Index x = 0; x < W; ++x) {
         const T d0 = cache.norm_depth(b, 0, y, x);
         if (x + 1 < W) {
-          const double s = kx * static_cast<double>(cache.weight_x(b, 0, y, x)) * sgn(d0 - cache.norm_depth(b, 0, y, x + 1));
+          const double s =
+              kx * static_cast<double>(cache.weight_x(b, 0, y, x)) * sgn(d0 - cache.norm_depth(b, 0, y, x + 1));
           g[y * W + x] += s;
           g[y * W + x + 1] -= s;
         }
         if (y + 1 < H) {
-          const double s = ky * static_cast<double>(cache.weight_y(b, 0, y, x)) * sgn(d0 - cache.norm_depth(b, 0, y + 1, x));
+          const double s =
+              ky * static_cast<double>(cache.weight_y(b, 0, y, x)) * sgn(d0 - cache.norm_depth(b, 0, y + 1, x));
           g[y * W + x] += s;
           g[(y + 1) * W + x] -= s;
         }

@@ -36,10 +36,10 @@ struct GradCheckOptions {
 struct GradCheckReport {
   std::string name;
   bool ok = false;
-  bool all_zero = false;        ///< every checked analytic entry was exactly zero
-  int64_t checked = 0;          ///< entries compared
-  int64_t total = 0;            ///< entries in the input
-  double max_error = 0;         ///< max_i |a_i − n_i| / max(|a_i|, |n_i|, floor)
+  bool all_zero = false;  ///< every checked analytic entry was exactly zero
+  int64_t checked = 0;    ///< entries compared
+  int64_t total = 0;      ///< entries in the input
+  double max_error = 0;   ///< max_i |a_i − n_i| / max(|a_i|, |n_i|, floor)
   int64_t worst_index = -1;
   double analytic_at_worst = 0, numeric_at_worst = 0;
   double max_abs_analytic = 0, max_abs_numeric = 0;
@@ -48,11 +48,10 @@ struct GradCheckReport {
   std::string str() const {
     std::ostringstream os;
     os.precision(6);
-    os << name << ": " << (ok ? "ok" : "FAILED") << ", " << checked << "/" << total
-       << " entries, max error " << max_error << " (tolerance " << tolerance << ")";
+    os << name << ": " << (ok ? "ok" : "FAILED") << ", " << checked << "/" << total << " entries, max error "
+       << max_error << " (tolerance " << tolerance << ")";
     if (worst_index >= 0)
-      os << ", worst at [" << worst_index << "] analytic " << analytic_at_worst << " numeric "
-         << numeric_at_worst;
+      os << ", worst at [" << worst_index << "] analytic " << analytic_at_worst << " numeric " << numeric_at_worst;
     os << ", max|analytic| " << max_abs_analytic << ", max|numeric| " << max_abs_numeric;
     if (all_zero) os << " — the analytic gradient is all zero";
     return os.str();
@@ -91,8 +90,8 @@ inline std::vector<int64_t> pick_entries(const double* analytic, int64_t n, cons
 /// Compares `analytic` (n entries) with central differences of the scalar function `f`, which
 /// must read the current values of `x` (n entries, perturbed in place and restored).
 template <typename F>
-GradCheckReport check_gradient(const std::string& name, double* x, int64_t n, const double* analytic,
-                               F&& f, const GradCheckOptions& opts = {}) {
+GradCheckReport check_gradient(const std::string& name, double* x, int64_t n, const double* analytic, F&& f,
+                               const GradCheckOptions& opts = {}) {
   GradCheckReport r;
   r.name = name;
   r.total = n;
@@ -135,8 +134,8 @@ GradCheckReport check_gradient(const std::string& name, double* x, int64_t n, co
 ///   forward(y)         writes y(x) into `y` (m entries) from the current x;
 ///   vjp(w, grad)       writes (accumulates into a zeroed) grad = Jᵀw (n entries).
 template <typename Forward, typename Vjp>
-GradCheckReport check_vjp(const std::string& name, double* x, int64_t n, int64_t m, Forward&& forward,
-                          Vjp&& vjp, const GradCheckOptions& opts = {}) {
+GradCheckReport check_vjp(const std::string& name, double* x, int64_t n, int64_t m, Forward&& forward, Vjp&& vjp,
+                          const GradCheckOptions& opts = {}) {
   std::vector<double> w(static_cast<size_t>(m)), y(static_cast<size_t>(m)), grad(static_cast<size_t>(n), 0.0);
   Rng rng(opts.seed ^ 0x5bd1e995ull);
   for (auto& v : w) v = rng.uniform(-1.0, 1.0);
