@@ -52,6 +52,7 @@ if(COPROU_BUILD_EXAMPLES)
     add_test(NAME example_custom_loss COMMAND custom_loss)
     add_test(NAME example_readme COMMAND readme_example
              ${COPROU_SHARED_DIR}/parity/loss-coprou-official-s1/inputs)
+    set_tests_properties(example_readme PROPERTIES SKIP_RETURN_CODE 77)
     if(COPROU_INSTALL)
       add_test(NAME example_custom_loss_installed
                COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/check_install.sh ${PROJECT_BINARY_DIR})

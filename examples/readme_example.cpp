@@ -1,9 +1,15 @@
 // The C++ example of README.md, built and run by ctest (example_readme) so that it stays true.
 #include <coprou/coprou.hpp>
 #include <iostream>
+#include <sys/stat.h>
 
 int main(int argc, char** argv) {
   const std::string dir = argc > 1 ? argv[1] : "../shared/parity/loss-coprou-official-s1/inputs";
+  struct stat st;
+  if (stat(dir.c_str(), &st) != 0) {
+    std::cerr << "readme_example: skipped, " << dir << " not found (set COPROU_SHARED_DIR)\n";
+    return 77;  // ctest's SKIP_RETURN_CODE
+  }
   auto load4 = [&](const char* name) { return coprou::read_npy_tensor<double, 4>(dir + "/" + name + ".npy"); };
   auto load2 = [&](const char* name) { return coprou::read_npy_tensor<double, 2>(dir + "/" + name + ".npy"); };
   // --- README snippet begins ---
