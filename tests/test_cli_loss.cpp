@@ -79,6 +79,25 @@ TEST_CASE("coprou loss reproduces the reference scalars and gradients", "[cli][p
   }
 }
 
+TEST_CASE("coprou loss --terms reports each pairwise term as the reference does", "[cli][parity]") {
+  const std::string dir = fixtures::shared_dir() + "/parity/loss-sc-depth-s1";
+  if (!fixtures::exists(dir)) return;
+  const Run r = run("loss --preset sc-depth --terms --inputs " + dir + "/inputs");
+  REQUIRE(r.status == 0);
+  const auto got = nlohmann::json::parse(r.out);
+  nlohmann::json expected;
+  std::ifstream(dir + "/expected.json") >> expected;
+  REQUIRE(got["terms"].size() == 4);
+  for (size_t i = 0; i < 4; ++i) {
+    const auto &g = got["terms"][i], &e = expected["terms"][i];
+    CHECK(g["direction"] == e["direction"]);
+    CHECK(g["mask_count"].get<double>() == e["mask_count"].get<double>());
+    CHECK(g["valid_inbounds"].get<double>() == e["valid_inbounds"].get<double>());
+    CHECK(g["photometric"].get<double>() == Approx(e["photometric"].get<double>()).epsilon(1e-9));
+  }
+  CHECK(got["smoothness_terms"][1].get<double>() == Approx(expected["smoothness_terms"]["ref_0"].get<double>()).epsilon(1e-9));
+}
+
 TEST_CASE("coprou loss --dtype float32 writes float32 gradients", "[cli][parity]") {
   const std::string dir = fixtures::shared_dir() + "/parity/loss-coprou-official-s1";
   if (!fixtures::exists(dir)) return;

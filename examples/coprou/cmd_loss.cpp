@@ -23,6 +23,8 @@ const char* kHelp =
     "  --preset    coprou-official | coprou-paper | single-uncertainty | sc-depth\n"
     "  --out DIR   write d_<name>.npy (the gradient of total) for every differentiable input\n"
     "  --dtype     arithmetic precision (default float64); gradients are written in it\n"
+    "  --terms     also print each pairwise term (photometric, geometry, in-image and mask\n"
+    "              counts, as the reference's expected.json) and each frame's smoothness\n"
     "  --set K=V   override one switch of the preset (comma-separated list allowed), e.g.\n"
     "              --set sampling=exact,masked_mean=plain   keys: sampling rotation uncertainty\n"
     "              geometry_weighting self_mask auto_mask clamp_l1 with_ssim masked_mean\n"
@@ -39,7 +41,7 @@ bool dir_exists(const std::string& p) {
 }
 
 template <typename T>
-int run_typed(const coprou::LossConfig& cfg, const std::string& dir, const std::string& out_dir) {
+int run_typed(const coprou::LossConfig& cfg, const std::string& dir, const std::string& out_dir, bool terms) {
   using namespace coprou;
   auto path = [&](const std::string& name) { return dir + "/" + name + ".npy"; };
   auto need = [&](const std::string& name) {
@@ -149,13 +151,31 @@ int run_typed(const coprou::LossConfig& cfg, const std::string& dir, const std::
   j["geometry"] = v.geometry;
   j["smoothness"] = v.smoothness;
   j["total"] = v.total;
+  if (terms) {
+    nlohmann::ordered_json list = nlohmann::ordered_json::array();
+    for (const TermReport& t : v.terms) {
+      nlohmann::ordered_json e;
+      e["ref"] = t.ref;
+      e["direction"] = t.forward ? "forward" : "backward";
+      e["photometric"] = t.stats.photometric;
+      e["geometry"] = t.stats.geometry;
+      e["valid_inbounds"] = t.stats.valid_inbounds;
+      e["mask_count"] = t.stats.photo_mean.mask_count;
+      e["expanded_count_photometric"] = t.stats.photo_mean.expanded_count;
+      e["expanded_count_geometry"] = t.stats.geo_mean.expanded_count;
+      e["mean_taken"] = t.stats.photo_mean.taken;
+      list.push_back(e);
+    }
+    j["terms"] = list;
+    j["smoothness_terms"] = v.smoothness_terms;
+  }
   std::cout << j.dump() << "\n";
   return 0;
 }
 
 int run_loss(const std::vector<std::string>& argv) {
   using namespace coprou;
-  cli::Args args("loss", argv, {"preset", "inputs", "out", "dtype", "set"}, {});
+  cli::Args args("loss", argv, {"preset", "inputs", "out", "dtype", "set"}, {"terms"});
   LossConfig cfg = LossConfig::preset_config(args.require("preset"));
   const std::string overrides = args.get("set", "");
   size_t start = 0;
@@ -173,8 +193,8 @@ int run_loss(const std::vector<std::string>& argv) {
   const std::string out_dir = args.get("out", "");
   if (!out_dir.empty()) check(dir_exists(out_dir), out_dir, ": output directory does not exist");
   const std::string dtype = args.get("dtype", "float64");
-  if (dtype == "float64") return run_typed<double>(cfg, dir, out_dir);
-  if (dtype == "float32") return run_typed<float>(cfg, dir, out_dir);
+  if (dtype == "float64") return run_typed<double>(cfg, dir, out_dir, args.flag("terms"));
+  if (dtype == "float32") return run_typed<float>(cfg, dir, out_dir, args.flag("terms"));
   fail("loss: --dtype must be float64 or float32, got '", dtype, "'");
 }
 
