@@ -140,6 +140,19 @@ void warp_forward(const Tensor4<T>& tgt_depth, const Tensor2<T>& pose, const Ten
   });
 }
 
+namespace detail {
+/// The four taps of the bilinear cell at (x0, y0) of one H×W plane; taps outside read 0.
+template <typename T>
+struct BilinearCell {
+  T v00, v01, v10, v11;  // (y0, x0), (y0, x0+1), (y0+1, x0), (y0+1, x0+1)
+};
+template <typename T>
+BilinearCell<T> bilinear_cell(const T* plane, Index H, Index W, int32_t x0, int32_t y0) {
+  auto tap = [&](Index yy, Index xx) { return yy >= 0 && yy < H && xx >= 0 && xx < W ? plane[yy * W + xx] : T(0); };
+  return {tap(y0, x0), tap(y0, x0 + 1), tap(y0 + 1, x0), tap(y0 + 1, x0 + 1)};
+}
+}  // namespace detail
+
 /// Bilinear sampling of `src` [B,C,H,W] at the warp's positions into `out` [B,C,H,W]; taps
 /// outside the image read 0; invalid pixels are 0.
 template <typename T>
@@ -156,14 +169,9 @@ void sample_forward(const Tensor4<T>& src, const WarpCache<T>& cache, Tensor4<T>
       }
       const int32_t x0 = cache.x0(b, y, x), y0 = cache.y0(b, y, x);
       const T wx = cache.wx(b, y, x), wy = cache.wy(b, y, x);
-      const bool in_x0 = x0 >= 0 && x0 < W, in_x1 = x0 + 1 >= 0 && x0 + 1 < W;
-      const bool in_y0 = y0 >= 0 && y0 < H, in_y1 = y0 + 1 >= 0 && y0 + 1 < H;
       for (Index c = 0; c < C; ++c) {
-        const T* plane = &src(b, c, 0, 0);
-        auto tap = [&](bool inside, Index yy, Index xx) { return inside ? plane[yy * W + xx] : T(0); };
-        const T v00 = tap(in_y0 && in_x0, y0, x0), v01 = tap(in_y0 && in_x1, y0, x0 + 1);
-        const T v10 = tap(in_y1 && in_x0, y0 + 1, x0), v11 = tap(in_y1 && in_x1, y0 + 1, x0 + 1);
-        out(b, c, y, x) = (T(1) - wy) * ((T(1) - wx) * v00 + wx * v01) + wy * ((T(1) - wx) * v10 + wx * v11);
+        const auto v = detail::bilinear_cell(&src(b, c, 0, 0), H, W, x0, y0);
+        out(b, c, y, x) = (T(1) - wy) * ((T(1) - wx) * v.v00 + wx * v.v01) + wy * ((T(1) - wx) * v.v10 + wx * v.v11);
       }
     }
   });
@@ -206,18 +214,13 @@ void sample_backward(const Tensor4<T>& src, const WarpCache<T>& cache, const Ten
         if (cache.valid(b, y, x) == T(0)) continue;
         const int32_t x0 = cache.x0(b, y, x), y0 = cache.y0(b, y, x);
         const T wx = cache.wx(b, y, x), wy = cache.wy(b, y, x);
-        const bool in_x0 = x0 >= 0 && x0 < W, in_x1 = x0 + 1 < W;
-        const bool in_y0 = y0 >= 0 && y0 < H, in_y1 = y0 + 1 < H;
         T gx = 0, gy = 0;
         for (Index c = 0; c < C; ++c) {
-          const T* plane = &src(b, c, 0, 0);
-          auto tap = [&](bool inside, Index yy, Index xx) { return inside ? plane[yy * W + xx] : T(0); };
-          const T v00 = tap(in_y0 && in_x0, y0, x0), v01 = tap(in_y0 && in_x1, y0, x0 + 1);
-          const T v10 = tap(in_y1 && in_x0, y0 + 1, x0), v11 = tap(in_y1 && in_x1, y0 + 1, x0 + 1);
+          const auto v = detail::bilinear_cell(&src(b, c, 0, 0), H, W, x0, y0);
           const T go = d_out(b, c, y, x);
           // forward: out = (1−wy)((1−wx)v00 + wx v01) + wy((1−wx)v10 + wx v11)
-          gx += go * ((T(1) - wy) * (v01 - v00) + wy * (v11 - v10));
-          gy += go * ((T(1) - wx) * (v10 - v00) + wx * (v11 - v01));
+          gx += go * ((T(1) - wy) * (v.v01 - v.v00) + wy * (v.v11 - v.v10));
+          gy += go * ((T(1) - wx) * (v.v10 - v.v00) + wx * (v.v11 - v.v01));
         }
         if (d_ix) (*d_ix)(b, y, x) += gx;
         if (d_iy) (*d_iy)(b, y, x) += gy;
