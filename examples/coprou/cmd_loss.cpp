@@ -1,10 +1,10 @@
 // coprou loss — evaluates the objective on .npy inputs and writes its gradients (SPEC §9).
 #include <cmath>
+#include <filesystem>
 #include <iostream>
 #include <memory>
 #include <set>
 #include <string>
-#include <sys/stat.h>
 
 #include <nlohmann/json.hpp>
 
@@ -31,14 +31,8 @@ const char* kHelp =
     "              fraction_threshold count_threshold alpha ssim_c1 ssim_c2 w_photo w_geo\n"
     "              w_smooth min_depth\n";
 
-bool file_exists(const std::string& p) {
-  struct stat st;
-  return stat(p.c_str(), &st) == 0 && S_ISREG(st.st_mode);
-}
-bool dir_exists(const std::string& p) {
-  struct stat st;
-  return stat(p.c_str(), &st) == 0 && S_ISDIR(st.st_mode);
-}
+bool file_exists(const std::string& p) { return std::filesystem::is_regular_file(p); }
+bool dir_exists(const std::string& p) { return std::filesystem::is_directory(p); }
 
 template <typename T>
 int run_typed(const coprou::LossConfig& cfg, const std::string& dir, const std::string& out_dir, bool terms) {
