@@ -18,5 +18,6 @@ foreach(src ${COPROU_TEST_SOURCES})
   if(TARGET coprou_tool)
     add_dependencies(${name} coprou_tool)  # tests may run build/bin/coprou
   endif()
-  catch_discover_tests(${name} TEST_PREFIX "${name}:" DISCOVERY_TIMEOUT 60)
+  catch_discover_tests(${name} TEST_PREFIX "${name}:" DISCOVERY_TIMEOUT 60
+                       PROPERTIES SKIP_RETURN_CODE 77)
 endforeach()

@@ -1,5 +1,5 @@
 // NumPy .npy files, format 1.0/2.0/3.0, little-endian float32 (`<f4`) and float64 (`<f8`) in
-// C order. Anything else (Fortran order, other dtypes, big-endian, truncated data, a malformed
+// C order; uint8 (`|u1`, `|b1`) and int64 (`<i8`) are read too (masks, counters). Anything else (Fortran order, other dtypes, big-endian, truncated data, a malformed
 // header) is a coprou::Error that names the file and what is wrong.
 #pragma once
 
@@ -96,13 +96,19 @@ inline NpyArray read_npy(const std::string& path) {
   if (order != "False") fail(path, ": Fortran-order .npy files are not supported (need C order)");
   size_t item = 0;
   NpyArray arr;
+  enum { f8, f4, u1, i8 } kind;
   if (descr == "<f8") {
-    item = 8;
+    item = 8, kind = f8;
   } else if (descr == "<f4") {
-    item = 4;
+    item = 4, kind = f4;
     arr.was_float32 = true;
+  } else if (descr == "|u1" || descr == "|b1") {
+    item = 1, kind = u1;
+  } else if (descr == "<i8") {
+    item = 8, kind = i8;
   } else {
-    fail(path, ": unsupported .npy dtype '", descr, "' (need little-endian float32 '<f4' or float64 '<f8')");
+    fail(path, ": unsupported .npy dtype '", descr,
+         "' (need little-endian float32 '<f4', float64 '<f8', int64 '<i8' or uint8 '|u1')");
   }
   if (shape_str.size() < 2 || shape_str.front() != '(') fail(path, ": .npy shape is not a tuple");
   arr.shape = detail::parse_shape_tuple(shape_str, path);
@@ -114,14 +120,20 @@ inline NpyArray read_npy(const std::string& path) {
   arr.values.resize(static_cast<size_t>(n));
   const char* p = bytes.data() + data_offset;
   for (int64_t i = 0; i < n; ++i) {
-    if (item == 8) {
+    if (kind == f8) {
       double v;
       std::memcpy(&v, p + 8 * i, 8);
       arr.values[i] = v;
-    } else {
+    } else if (kind == f4) {
       float v;
       std::memcpy(&v, p + 4 * i, 4);
       arr.values[i] = v;
+    } else if (kind == u1) {
+      arr.values[i] = static_cast<unsigned char>(p[i]);
+    } else {
+      int64_t v;
+      std::memcpy(&v, p + 8 * i, 8);
+      arr.values[i] = static_cast<double>(v);
     }
   }
   return arr;

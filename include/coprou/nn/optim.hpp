@@ -1,9 +1,18 @@
 // AdamW (Loshchilov & Hutter: decoupled weight decay) with bias correction, exactly as
-// PyTorch's torch.optim.AdamW, a step learning-rate schedule (StepLR) and gradient-norm
-// clipping (clip_grad_norm_). All of them walk the parameters through a module's visitor.
+// PyTorch's torch.optim.AdamW, a step learning-rate schedule (StepLR / MultiStepLR) and
+// gradient-norm clipping (clip_grad_norm_). All of them walk the parameters through a module's
+// visitor.
 //   step t ← t + 1;   θ ← θ·(1 − lr·λ)
 //   m ← β₁m + (1 − β₁)g,   v ← β₂v + (1 − β₂)g²
-//   θ ← θ − (lr/(1 − β₁ᵗ)) · m / (sqrt(v)/sqrt(1 − β₂ᵗ) + ε)
+//   θ ← θ − (lr/(1 − β₁ᵗ)) · (m / (sqrt(v)/sqrt(1 − β₂ᵗ) + ε))      (PyTorch's addcdiv order)
+// Parameter groups: a parameter whose name starts with a group's prefix uses that group's lr and
+// λ (first matching group wins; the others use `opts`), so one optimiser can train the DepthNet and
+// the PoseNet at different rates. `lr_scale` multiplies every group's lr (the schedule's factor).
+// The state (the step count and the moments m, v, kept in T like PyTorch's) is visible through
+// `visit_state`, named `<param>.exp_avg` / `<param>.exp_avg_sq` and `step`, so a checkpoint can
+// save and restore it with the same visitor machinery as the weights.
+// Threads: elementwise over fixed chunks (core/parallel.hpp), so results do not depend on the
+// thread count.
 #pragma once
 
 #include <cmath>
@@ -11,6 +20,7 @@
 #include <vector>
 
 #include "coprou/core/error.hpp"
+#include "coprou/core/parallel.hpp"
 #include "coprou/nn/param.hpp"
 
 namespace coprou {
@@ -23,50 +33,112 @@ struct AdamWOptions {
   double weight_decay = 1e-2;  ///< λ (PyTorch's default); 0 gives Adam
 };
 
+struct ParamGroup {
+  std::string prefix;  ///< parameters whose name starts with this
+  double lr = 1e-3;
+  double weight_decay = 0;
+};
+
 template <typename T>
 class AdamW {
  public:
   AdamWOptions opts;
-  explicit AdamW(AdamWOptions o = {}) : opts(o) {}
+  std::vector<ParamGroup> groups;
+  double lr_scale = 1.0;  ///< multiplies every lr (set by a schedule each step)
+
+  explicit AdamW(AdamWOptions o = {}, std::vector<ParamGroup> g = {}) : opts(o), groups(std::move(g)) {}
 
   int64_t steps() const { return t_; }
+
+  /// Creates zero moments for every parameter of `module` (done by the first step; call it
+  /// before loading saved state into `visit_state`).
+  template <typename Module>
+  void init(Module& module) {
+    if (!names_.empty()) return;
+    module.visit("", ParamVisitor<T>([&](ParamRef<T>& r) {
+      if (r.kind != ParamKind::parameter) return;
+      names_.push_back(r.name);
+      shapes_.push_back(r.shape);
+      m_.emplace_back(static_cast<size_t>(r.size), T(0));
+      v_.emplace_back(static_cast<size_t>(r.size), T(0));
+      group_.push_back(group_index(r.name));
+    }));
+  }
 
   /// One update of every parameter of `module` from its accumulated gradient. The first call
   /// fixes the parameter list; a later module with other parameters is an error.
   template <typename Module>
   void step(Module& module) {
+    init(module);
     ++t_;
     const double bc1 = 1 - std::pow(opts.beta1, double(t_)), bc2 = 1 - std::pow(opts.beta2, double(t_));
-    const double step_size = opts.lr / bc1, sqrt_bc2 = std::sqrt(bc2);
+    const double sqrt_bc2 = std::sqrt(bc2);
+    const double b1 = opts.beta1, b2 = opts.beta2, eps = opts.eps;
     size_t k = 0;
     module.visit("", ParamVisitor<T>([&](ParamRef<T>& r) {
       if (r.kind != ParamKind::parameter) return;
-      if (t_ == 1) {
-        names_.push_back(r.name);
-        m_.emplace_back(static_cast<size_t>(r.size), 0.0);
-        v_.emplace_back(static_cast<size_t>(r.size), 0.0);
-      }
       check(k < names_.size() && names_[k] == r.name && m_[k].size() == static_cast<size_t>(r.size),
             "AdamW: parameter '", r.name, "' does not match the optimiser state");
-      double* m = m_[k].data();
-      double* v = v_[k].data();
-      const double decay = 1 - opts.lr * opts.weight_decay;
-      for (int64_t i = 0; i < r.size; ++i) {
-        const double g = r.grad[i];
-        m[i] = opts.beta1 * m[i] + (1 - opts.beta1) * g;
-        v[i] = opts.beta2 * v[i] + (1 - opts.beta2) * g * g;
-        const double theta = double(r.value[i]) * decay;
-        r.value[i] = T(theta - step_size * m[i] / (std::sqrt(v[i]) / sqrt_bc2 + opts.eps));
-      }
+      const double lr = lr_of(k), step_size = lr / bc1;
+      const double decay = 1 - lr * wd_of(k);
+      T* m = m_[k].data();
+      T* v = v_[k].data();
+      T* value = r.value;
+      const T* grad = r.grad;
+      parallel_range(r.size, [&](int64_t lo, int64_t hi) {
+        for (int64_t i = lo; i < hi; ++i) {
+          const double g = grad[i];
+          const double mi = double(m[i]) * b1 + g * (1 - b1);
+          const double vi = double(v[i]) * b2 + g * g * (1 - b2);
+          m[i] = T(mi);
+          v[i] = T(vi);
+          const double theta = double(value[i]) * decay;
+          value[i] = T(theta - step_size * (double(m[i]) / (std::sqrt(double(v[i])) / sqrt_bc2 + eps)));
+        }
+      });
       ++k;
     }));
     check(k == names_.size(), "AdamW: the module has ", k, " parameter tensors, the state ", names_.size());
   }
 
+  /// The state as named tensors: `<param>.exp_avg`, `<param>.exp_avg_sq` (buffers, the
+  /// parameter's shape) and the counter `step`. Call `init` first when loading.
+  void visit_state(const std::string& prefix, const ParamVisitor<T>& fn) {
+    for (size_t k = 0; k < names_.size(); ++k) {
+      for (int which = 0; which < 2; ++which) {
+        std::vector<T>& buf = which == 0 ? m_[k] : v_[k];
+        ParamRef<T> r;
+        r.name = prefix + names_[k] + (which == 0 ? ".exp_avg" : ".exp_avg_sq");
+        r.kind = ParamKind::buffer;
+        r.shape = shapes_[k];
+        r.size = static_cast<int64_t>(buf.size());
+        r.value = buf.data();
+        fn(r);
+      }
+    }
+    visit_counter<T>(prefix + "step", t_, fn);
+  }
+
+  /// The lr of the parameter called `name` (its group's, times lr_scale).
+  double lr_for(const std::string& name) const {
+    const int g = group_index(name);
+    return (g < 0 ? opts.lr : groups[size_t(g)].lr) * lr_scale;
+  }
+
  private:
+  int group_index(const std::string& name) const {
+    for (size_t g = 0; g < groups.size(); ++g)
+      if (name.rfind(groups[g].prefix, 0) == 0) return static_cast<int>(g);
+    return -1;
+  }
+  double lr_of(size_t k) const { return (group_[k] < 0 ? opts.lr : groups[size_t(group_[k])].lr) * lr_scale; }
+  double wd_of(size_t k) const { return group_[k] < 0 ? opts.weight_decay : groups[size_t(group_[k])].weight_decay; }
+
   int64_t t_ = 0;
   std::vector<std::string> names_;
-  std::vector<std::vector<double>> m_, v_;  // moments kept in double for float parameters too
+  std::vector<std::vector<int64_t>> shapes_;
+  std::vector<int> group_;
+  std::vector<std::vector<T>> m_, v_;
 };
 
 /// StepLR: lr(epoch) = base_lr · γ^⌊epoch / step_size⌋ (step_size 0: constant).
@@ -77,6 +149,18 @@ struct StepLR {
   double lr(int64_t epoch) const {
     if (step_size <= 0) return base_lr;
     return base_lr * std::pow(gamma, double(epoch / step_size));
+  }
+};
+
+/// MultiStepLR as a factor: γ^(number of milestones ≤ step).
+struct MultiStepFactor {
+  std::vector<int64_t> milestones;
+  double gamma = 0.5;
+  double factor(int64_t step) const {
+    int n = 0;
+    for (int64_t m : milestones)
+      if (step >= m) ++n;
+    return std::pow(gamma, double(n));
   }
 };
 

@@ -1,0 +1,297 @@
+// The training configuration: a nested JSON object validated on load. Unknown keys, wrong types
+// and out-of-range values are one-line errors naming the file and the key (`dataset.widht`);
+// every key has a default except `dataset.root`. `to_json` writes the resolved configuration
+// (every key, defaults filled in), which `from_json` reads back to the same values.
+//
+//   {"dataset": {"root": "data/synth", "train_sequences": ["00"], "val_sequences": ["01"],
+//                "width": 104, "height": 32, "frame_interval": 1, "cameras": [2], "cache_mib": 2048},
+//    "seed": 0, "batch_size": 4, "steps": 1000, "epochs": 0, "checkpoint_every": 500,
+//    "validate_every": 500, "log_every": 1, "preset": "coprou-official", "threads": 0,
+//    "lr": 1e-4, "pose_lr": 0, "weight_decay": 0, "grad_clip": 0, "max_train_seconds": 0,
+//    "lr_schedule": {"milestones": [], "gamma": 0.5},
+//    "augment": {"flip": true, "scale_crop": 0.15, "keep_original_intrinsics": false},
+//    "loss": {"scales": 1, …any LossConfig option…},
+//    "model": {"depth_width": 1.0, "pose_width": 1.0}}
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+#include <set>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "coprou/core/error.hpp"
+#include "coprou/io/file.hpp"
+#include "coprou/loss/config.hpp"
+
+namespace coprou {
+namespace train {
+
+struct TrainConfig {
+  // dataset
+  std::string root;
+  std::vector<std::string> train_sequences{"00"}, val_sequences;
+  int width = 416, height = 128, frame_interval = 1;
+  std::vector<int> cameras{2};
+  int64_t cache_mib = 2048;
+  // run
+  uint64_t seed = 0;
+  int batch_size = 4;
+  int64_t steps = 1000, epochs = 0;  ///< epochs > 0 overrides steps (epochs × ⌈samples / batch⌉)
+  int64_t checkpoint_every = 500, validate_every = 500, log_every = 1;
+  int threads = 0;                  ///< 0: OMP_NUM_THREADS / all cores
+  double max_train_seconds = 0;     ///< > 0: stop (with a checkpoint) after this much training time
+  // optimiser (the release's defaults: AdamW lr 1e-4, betas (0.9, 0.999), weight decay 0)
+  double lr = 1e-4, pose_lr = 0;    ///< pose_lr 0: the PoseNet uses lr too
+  double weight_decay = 0, grad_clip = 0;
+  std::vector<int64_t> milestones;  ///< lr × gamma at each milestone step
+  double gamma = 0.5;
+  // augmentation
+  bool flip = true;
+  double scale_crop = 0.15;
+  bool keep_original_intrinsics = false;
+  // objective and model
+  std::string preset = "coprou-official";
+  nlohmann::ordered_json loss_overrides = nlohmann::ordered_json::object();
+  double depth_width = 1.0, pose_width = 1.0;
+
+  /// The preset with every `loss.*` override applied.
+  LossConfig loss_config() const {
+    LossConfig c = LossConfig::preset_config(preset);
+    for (auto it = loss_overrides.begin(); it != loss_overrides.end(); ++it) c.set(it.key(), loss_value_text(it.value()));
+    return c;
+  }
+
+  static std::string loss_value_text(const nlohmann::ordered_json& v) {
+    if (v.is_boolean()) return v.get<bool>() ? "on" : "off";
+    if (v.is_string()) return v.get<std::string>();
+    if (v.is_number_integer()) return std::to_string(v.get<long long>());
+    char buf[64];
+    std::snprintf(buf, sizeof buf, "%.17g", v.get<double>());
+    return buf;
+  }
+};
+
+namespace config_detail {
+
+/// Reads one object, remembering which keys were used, so leftovers are reported.
+class Section {
+ public:
+  Section(const std::string& file, const std::string& path, const nlohmann::ordered_json& j) : file_(file), path_(path), j_(j) {
+    if (!j.is_object()) fail(file_, ": '", path_.empty() ? "(top level)" : path_, "' must be an object");
+  }
+  std::string key(const std::string& k) const { return path_.empty() ? k : path_ + "." + k; }
+  const nlohmann::ordered_json* find(const std::string& k) {
+    used_.insert(k);
+    auto it = j_.find(k);
+    return it == j_.end() ? nullptr : &*it;
+  }
+  [[noreturn]] void bad(const std::string& k, const std::string& what) const { fail(file_, ": key '", key(k), "' ", what); }
+
+  void str(const std::string& k, std::string& dst) {
+    if (auto v = find(k)) {
+      if (!v->is_string()) bad(k, "must be a string");
+      dst = v->get<std::string>();
+    }
+  }
+  void boolean(const std::string& k, bool& dst) {
+    if (auto v = find(k)) {
+      if (!v->is_boolean()) bad(k, "must be true or false");
+      dst = v->get<bool>();
+    }
+  }
+  template <typename I>
+  void integer(const std::string& k, I& dst, long long lo, long long hi) {
+    if (auto v = find(k)) {
+      if (!v->is_number_integer()) bad(k, "must be an integer");
+      const long long x = v->get<long long>();
+      if (x < lo || x > hi) bad(k, "must be between " + std::to_string(lo) + " and " + std::to_string(hi) + " (got " + std::to_string(x) + ")");
+      dst = static_cast<I>(x);
+    }
+  }
+  void number(const std::string& k, double& dst, double lo, double hi) {
+    if (auto v = find(k)) {
+      if (!v->is_number()) bad(k, "must be a number");
+      const double x = v->get<double>();
+      if (!std::isfinite(x) || x < lo || x > hi) {
+        std::ostringstream os;
+        os << "must be between " << lo << " and " << hi << " (got " << x << ")";
+        bad(k, os.str());
+      }
+      dst = x;
+    }
+  }
+  void strings(const std::string& k, std::vector<std::string>& dst) {
+    if (auto v = find(k)) {
+      if (!v->is_array()) bad(k, "must be a list of strings");
+      dst.clear();
+      for (const auto& e : *v) {
+        if (!e.is_string()) bad(k, "must be a list of strings");
+        dst.push_back(e.get<std::string>());
+      }
+    }
+  }
+  template <typename I>
+  void integers(const std::string& k, std::vector<I>& dst, long long lo, long long hi) {
+    if (auto v = find(k)) {
+      if (!v->is_array()) bad(k, "must be a list of integers");
+      dst.clear();
+      for (const auto& e : *v) {
+        if (!e.is_number_integer() || e.get<long long>() < lo || e.get<long long>() > hi)
+          bad(k, "must be a list of integers between " + std::to_string(lo) + " and " + std::to_string(hi));
+        dst.push_back(static_cast<I>(e.get<long long>()));
+      }
+    }
+  }
+  Section sub(const std::string& k) {
+    static const nlohmann::ordered_json empty = nlohmann::ordered_json::object();
+    const nlohmann::ordered_json* v = find(k);
+    if (v && !v->is_object()) bad(k, "must be an object");
+    return Section(file_, key(k), v ? *v : empty);
+  }
+  void finish() const {
+    for (auto it = j_.begin(); it != j_.end(); ++it)
+      if (!used_.count(it.key())) fail(file_, ": unknown key '", key(it.key()), "'");
+  }
+  const nlohmann::ordered_json& json() const { return j_; }
+
+ private:
+  std::string file_, path_;
+  const nlohmann::ordered_json& j_;
+  std::set<std::string> used_;
+};
+
+}  // namespace config_detail
+
+/// Validates and reads a configuration; `file` names it in errors.
+inline TrainConfig config_from_json(const nlohmann::ordered_json& j, const std::string& file) {
+  using config_detail::Section;
+  TrainConfig c;
+  Section top(file, "", j);
+  {
+    Section d = top.sub("dataset");
+    d.str("root", c.root);
+    if (c.root.empty()) fail(file, ": key 'dataset.root' is required (the folder with sequences/)");
+    d.strings("train_sequences", c.train_sequences);
+    d.strings("val_sequences", c.val_sequences);
+    if (c.train_sequences.empty()) d.bad("train_sequences", "must name at least one sequence");
+    d.integer("width", c.width, 16, 4096);
+    d.integer("height", c.height, 16, 4096);
+    d.integer("frame_interval", c.frame_interval, 1, 100);
+    d.integers("cameras", c.cameras, 2, 3);
+    if (c.cameras.empty()) d.bad("cameras", "must name camera 2 and/or 3");
+    d.integer("cache_mib", c.cache_mib, 0, 1 << 20);
+    d.finish();
+  }
+  top.integer("seed", c.seed, 0, (1ll << 62));
+  top.integer("batch_size", c.batch_size, 1, 1024);
+  top.integer("steps", c.steps, 0, 1ll << 40);
+  top.integer("epochs", c.epochs, 0, 100000);
+  top.integer("checkpoint_every", c.checkpoint_every, 0, 1ll << 40);
+  top.integer("validate_every", c.validate_every, 0, 1ll << 40);
+  top.integer("log_every", c.log_every, 1, 1ll << 40);
+  top.integer("threads", c.threads, 0, 1024);
+  top.number("max_train_seconds", c.max_train_seconds, 0, 1e9);
+  top.number("lr", c.lr, 0, 1);
+  top.number("pose_lr", c.pose_lr, 0, 1);
+  top.number("weight_decay", c.weight_decay, 0, 10);
+  top.number("grad_clip", c.grad_clip, 0, 1e9);
+  top.str("preset", c.preset);
+  {
+    bool known = false;
+    for (const auto& p : LossConfig::preset_names()) known |= p == c.preset;
+    if (!known) top.bad("preset", "must be one of coprou-official, coprou-paper, single-uncertainty, sc-depth (got '" + c.preset + "')");
+  }
+  {
+    Section s = top.sub("lr_schedule");
+    s.integers("milestones", c.milestones, 1, 1ll << 40);
+    s.number("gamma", c.gamma, 0, 1);
+    s.finish();
+  }
+  {
+    Section a = top.sub("augment");
+    a.boolean("flip", c.flip);
+    a.number("scale_crop", c.scale_crop, 0, 1);
+    a.boolean("keep_original_intrinsics", c.keep_original_intrinsics);
+    a.finish();
+  }
+  {
+    Section m = top.sub("model");
+    m.number("depth_width", c.depth_width, 0.01, 4);
+    m.number("pose_width", c.pose_width, 0.01, 4);
+    m.finish();
+  }
+  {
+    Section l = top.sub("loss");
+    LossConfig probe = LossConfig::preset_config(c.preset);
+    const auto names = LossConfig::option_names();
+    for (auto it = l.json().begin(); it != l.json().end(); ++it) {
+      bool known = false;
+      for (const auto& n : names) known |= n == it.key();
+      if (!known) fail(file, ": unknown key 'loss.", it.key(), "'");
+      if (!(it.value().is_string() || it.value().is_number() || it.value().is_boolean()))
+        l.bad(it.key(), "must be a string, a number or true/false");
+      l.find(it.key());
+      try {
+        probe.set(it.key(), TrainConfig::loss_value_text(it.value()));
+      } catch (const Error& e) {
+        fail(file, ": key 'loss.", it.key(), "': ", e.what());
+      }
+      c.loss_overrides[it.key()] = it.value();
+    }
+    l.finish();
+  }
+  top.finish();
+  return c;
+}
+
+inline TrainConfig read_config(const std::string& path) {
+  const std::string text = read_file_text(path);
+  nlohmann::ordered_json j;
+  try {
+    j = nlohmann::ordered_json::parse(text);
+  } catch (const std::exception& e) {
+    std::string msg = e.what();
+    for (char& ch : msg)
+      if (ch == '\n') ch = ' ';
+    fail(path, ": not valid JSON (", msg, ")");
+  }
+  return config_from_json(j, path);
+}
+
+/// Every key with its resolved value.
+inline nlohmann::ordered_json config_to_json(const TrainConfig& c) {
+  nlohmann::ordered_json j;
+  j["dataset"] = {{"root", c.root},
+                  {"train_sequences", c.train_sequences},
+                  {"val_sequences", c.val_sequences},
+                  {"width", c.width},
+                  {"height", c.height},
+                  {"frame_interval", c.frame_interval},
+                  {"cameras", c.cameras},
+                  {"cache_mib", c.cache_mib}};
+  j["seed"] = c.seed;
+  j["batch_size"] = c.batch_size;
+  j["steps"] = c.steps;
+  j["epochs"] = c.epochs;
+  j["checkpoint_every"] = c.checkpoint_every;
+  j["validate_every"] = c.validate_every;
+  j["log_every"] = c.log_every;
+  j["threads"] = c.threads;
+  j["max_train_seconds"] = c.max_train_seconds;
+  j["preset"] = c.preset;
+  j["lr"] = c.lr;
+  j["pose_lr"] = c.pose_lr;
+  j["weight_decay"] = c.weight_decay;
+  j["grad_clip"] = c.grad_clip;
+  j["lr_schedule"] = {{"milestones", c.milestones}, {"gamma", c.gamma}};
+  j["augment"] = {{"flip", c.flip}, {"scale_crop", c.scale_crop}, {"keep_original_intrinsics", c.keep_original_intrinsics}};
+  j["loss"] = c.loss_overrides;
+  j["model"] = {{"depth_width", c.depth_width}, {"pose_width", c.pose_width}};
+  return j;
+}
+
+}  // namespace train
+}  // namespace coprou

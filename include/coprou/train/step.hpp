@@ -1,0 +1,126 @@
+// One training step of CoProU-VO, in the release's call order (parity/train-step-s7 §5):
+//   1. zero the gradients
+//   2. DepthNet on the target, then on each reference (separate calls: separate BatchNorm
+//      statistics); D = 1/(10·s + 0.01), Σ = the second sigmoid, head 0 only
+//   3. for k: pose_k = PoseNet([I_t ; I_k]), pose_inv_k = PoseNet([I_k ; I_t])
+//   4. the objective (any preset) on (I_t, I_k, K, D, Σ, poses)
+//   5. backward: objective → d D, d Σ, d pose → both networks (gradients accumulate over calls)
+//   6. the optimiser step (the caller's; `TrainStep::run` does 1–5)
+// Every buffer is owned here and reused, so after the first step a step allocates nothing that
+// scales with the image (the objective's small per-term vectors aside).
+#pragma once
+
+#include <array>
+#include <vector>
+
+#include "coprou/core/error.hpp"
+#include "coprou/core/tensor.hpp"
+#include "coprou/loss/objective.hpp"
+#include "coprou/nn/upsample.hpp"
+#include "coprou/train/model.hpp"
+
+namespace coprou {
+namespace train {
+
+/// The images of one step: normalised [B,3,H,W] target and references, K [B,3,3].
+template <typename T>
+struct StepInputs {
+  const Tensor4<T>* tgt = nullptr;
+  std::vector<const Tensor4<T>*> refs;
+  const Tensor3<T>* intrinsics = nullptr;
+};
+
+template <typename T>
+class TrainStep {
+ public:
+  explicit TrainStep(const LossConfig& cfg) : objective_(cfg) {}
+  Objective<T>& objective() { return objective_; }
+
+  /// Steps 1–5: forward, the objective, backward into the model's parameter gradients.
+  LossValues run(VoModel<T>& model, const StepInputs<T>& in) {
+    check(in.tgt && in.intrinsics && !in.refs.empty(), "TrainStep: target, references and intrinsics are required");
+    const size_t K = in.refs.size();
+    const size_t F = K + 1;  // frames: target, then references
+    nn::zero_grad<T>(model);
+    model.set_training(true);
+    frames_.resize(F);
+    for (size_t f = 0; f < F; ++f) {
+      Frame& fr = frames_[f];
+      fr.img = f == 0 ? in.tgt : in.refs[f - 1];
+      model.depth.forward(*fr.img, fr.cache);
+      nn::split_depth_sigma_forward(fr.cache.output(0), fr.depth, fr.sigma);
+    }
+    pairs_.resize(2 * K);
+    for (size_t k = 0; k < K; ++k)
+      for (int dir = 0; dir < 2; ++dir) {
+        Pair& p = pairs_[2 * k + dir];
+        const Tensor4<T>& a = dir == 0 ? *in.tgt : *in.refs[k];
+        const Tensor4<T>& b = dir == 0 ? *in.refs[k] : *in.tgt;
+        nn::concat_channels_forward(a, b, p.input);
+        model.pose.forward(p.input, p.cache);
+      }
+    ObjectiveInputs<T> oi;
+    oi.tgt_img = in.tgt;
+    oi.intrinsics = in.intrinsics;
+    oi.tgt_depth = &frames_[0].depth;
+    oi.tgt_sigma = &frames_[0].sigma;
+    for (size_t k = 0; k < K; ++k) {
+      oi.ref_imgs.push_back(in.refs[k]);
+      oi.ref_depths.push_back(&frames_[k + 1].depth);
+      oi.ref_sigmas.push_back(&frames_[k + 1].sigma);
+      oi.poses.push_back(&pairs_[2 * k].cache.pose);
+      oi.poses_inv.push_back(&pairs_[2 * k + 1].cache.pose);
+    }
+    const LossValues v = objective_.forward(oi);
+
+    ObjectiveGrads<T> og;
+    for (size_t f = 0; f < F; ++f) {
+      resize_zero(frames_[f].d_depth, dims_of(frames_[f].depth));
+      resize_zero(frames_[f].d_sigma, dims_of(frames_[f].sigma));
+    }
+    for (auto& p : pairs_) resize_zero(p.d_pose, dims_of(p.cache.pose));
+    og.tgt_depth = &frames_[0].d_depth;
+    og.tgt_sigma = &frames_[0].d_sigma;
+    for (size_t k = 0; k < K; ++k) {
+      og.ref_depths.push_back(&frames_[k + 1].d_depth);
+      og.ref_sigmas.push_back(&frames_[k + 1].d_sigma);
+      og.poses.push_back(&pairs_[2 * k].d_pose);
+      og.poses_inv.push_back(&pairs_[2 * k + 1].d_pose);
+    }
+    objective_.backward(og);
+    const bool with_sigma = objective_.config().uses_sigma();
+    for (size_t f = 0; f < F; ++f) {
+      Frame& fr = frames_[f];
+      resize_zero(d_out_, dims_of(fr.cache.output(0)));
+      nn::split_depth_sigma_backward(fr.depth, &fr.d_depth, with_sigma ? &fr.d_sigma : nullptr, d_out_);
+      model.depth.backward(*fr.img, {&d_out_, nullptr, nullptr, nullptr}, nullptr, fr.cache);
+    }
+    for (auto& p : pairs_) model.pose.backward(p.input, p.d_pose, nullptr, p.cache);
+    return v;
+  }
+
+  /// After `run`: D and Σ of frame f (0 the target, k + 1 reference k), [B,1,H,W].
+  const Tensor4<T>& depth(size_t f) const { return frames_.at(f).depth; }
+  const Tensor4<T>& sigma(size_t f) const { return frames_.at(f).sigma; }
+  /// pose_k (inverse = false) or pose_inv_k, [B,6].
+  const Tensor2<T>& pose(size_t k, bool inverse) const { return pairs_.at(2 * k + (inverse ? 1 : 0)).cache.pose; }
+
+ private:
+  struct Frame {
+    const Tensor4<T>* img = nullptr;
+    nn::DepthNetCache<T> cache;
+    Tensor4<T> depth, sigma, d_depth, d_sigma;  // [B,1,H,W]
+  };
+  struct Pair {
+    Tensor4<T> input;  // [B,6,H,W]
+    nn::PoseNetCache<T> cache;
+    Tensor2<T> d_pose;  // [B,6]
+  };
+  Objective<T> objective_;
+  std::vector<Frame> frames_;
+  std::vector<Pair> pairs_;
+  Tensor4<T> d_out_;  // [B,2,H,W], d of the DepthNet's head 0
+};
+
+}  // namespace train
+}  // namespace coprou

@@ -1,0 +1,291 @@
+// Parity of one whole training step (../shared/parity/train-step-s7, its README §8.2): the
+// released networks (hash-rule weights), the coprou-official objective and one AdamW step, run
+// through the trainer's own step code (train/step.hpp) in float64 and float32. Compared: the four
+// losses, D and Σ of the target, the four poses, the four auto-masks, the full gradients of nine
+// tensors and the gradient L2 norms of all 150, the updated tensors, every update's size, the
+// BatchNorm buffers and every num_batches_tracked.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <cstdlib>
+#include <fstream>
+#include <map>
+
+#include <nlohmann/json.hpp>
+
+#include "coprou/core/npy.hpp"
+#include "coprou/nn/optim.hpp"
+#include "coprou/testing/hash_weights.hpp"
+#include "coprou/train/step.hpp"
+#include "skip.hpp"
+
+using namespace coprou;
+
+namespace {
+
+const std::string kDir = std::string(COPROU_SHARED_DIR) + "/parity/train-step-s7";
+
+std::string file_name(const std::string& hash_name) {  // "posenet/x.y" → "posenet.x.y"
+  std::string s = hash_name;
+  s[s.find('/')] = '.';
+  return s;
+}
+
+template <typename T>
+struct StepFixture {
+  train::VoModel<T> model{1.0, 1.0, 4};
+  Tensor4<T> tgt, ref0, ref1;
+  Tensor3<T> K;
+  nlohmann::json expected;
+
+  StepFixture() {
+    const auto rules = testing::read_hash_rules(kDir + "/state_dict.txt");
+    const int filled = testing::fill_hash_weights<T>(model, rules);
+    REQUIRE(filled == 280 - 4);  // the 4 fc tensors are not part of coprou's networks
+    std::ifstream(kDir + "/expected.json") >> expected;
+    const NpyArray img = read_npy(kDir + "/inputs/images_u8.npy");  // [B,3,3,H,W]
+    REQUIRE(img.shape == std::vector<int64_t>({2, 3, 3, 64, 192}));
+    const NpyArray lut = read_npy(kDir + (std::is_same<T, float>::value ? "/inputs/norm_lut_float32.npy"
+                                                                         : "/inputs/norm_lut_float64.npy"));
+    const Index B = 2, H = 64, W = 192, HW = H * W;
+    Tensor4<T>* frames[3] = {&tgt, &ref0, &ref1};
+    for (int f = 0; f < 3; ++f) {
+      frames[f]->resize(B, 3, H, W);
+      for (Index b = 0; b < B; ++b)
+        for (Index c = 0; c < 3; ++c)
+          for (Index i = 0; i < HW; ++i)
+            frames[f]->data()[(b * 3 + c) * HW + i] =
+                T(lut.values[size_t(img.values[size_t(((b * 3 + f) * 3 + c) * HW + i)])]);
+    }
+    K = read_npy_tensor<T, 3>(kDir + "/inputs/intrinsics.npy", {2, 3, 3});
+  }
+};
+
+double max_abs_diff(const std::vector<double>& a, const std::vector<double>& b) {
+  double m = 0;
+  for (size_t i = 0; i < a.size(); ++i) m = std::max(m, std::abs(a[i] - b[i]));
+  return m;
+}
+double max_abs(const std::vector<double>& a) {
+  double m = 0;
+  for (double v : a) m = std::max(m, std::abs(v));
+  return m;
+}
+
+struct Tolerances {
+  double loss, depth, sigma, pose, grad, grad_l2, upd_tau, upd_big, upd_small_extra, upd_max_extra, bn;
+};
+
+/// Bilinear cell crossings: valid pixels whose sampling cell (⌊ix⌋, ⌊iy⌋) differs between this
+/// run and a float64 run of the same step. Such a pixel changes the sampled value's derivative
+/// discontinuously (the image difference of the next cell), and with a near depth (Z ≈ 0.16 here,
+/// fx/Z ≈ 700) one pixel moves the pose gradient by about 1 %. A crossing is rounding, not a bug,
+/// when the position moved by float32 noise alone: here the networks' float32 depth (≈1.5e-5
+/// relative) and poses (≈7e-8) move sampling positions by up to ≈2e-4 px, so a crossing counts as
+/// rounding when the float64 position lies within 1e-3 px of the cell edge and moved by less than
+/// that. README §8.3 treats auto-mask decisions near their threshold the same way.
+template <typename T>
+int count_cell_crossings(const Objective<T>& a, const Objective<double>& b, bool& all_within_rounding) {
+  int n = 0;
+  all_within_rounding = true;
+  for (size_t t = 0; t < 4; ++t) {
+    const auto& wa = a.term(t).warp;
+    const auto& wb = b.term(t).warp;
+    for (Index i = 0; i < wa.ix.size(); ++i) {
+      if (wb.valid.data()[i] < 0.5) continue;
+      const double xa = wa.ix.data()[i], xb = wb.ix.data()[i], ya = wa.iy.data()[i], yb = wb.iy.data()[i];
+      if (std::floor(xa) == std::floor(xb) && std::floor(ya) == std::floor(yb)) continue;
+      ++n;
+      const double edge = std::min(std::abs(xb - std::round(xb)), std::abs(yb - std::round(yb)));
+      WARN("term " << t << " pixel " << i << ": float64 samples at (" << xb << ", " << yb << "), this run at (" << xa
+                   << ", " << ya << "), " << edge << " px from the cell edge");
+      if (edge > 1e-3 || std::abs(xa - xb) > 1e-3 || std::abs(ya - yb) > 1e-3) all_within_rounding = false;
+    }
+  }
+  return n;
+}
+
+template <typename T>
+void run_parity(const Tolerances& tol) {
+  if (!fixtures_skip::exists(kDir)) fixtures_skip::skip(kDir + " not found (set COPROU_SHARED_DIR)");
+  StepFixture<T> fx;
+  const nlohmann::json& expected = fx.expected;
+  const nlohmann::json& e64 = expected["float64"];
+
+  // Released language check: the weight generator reproduces the published test vectors.
+  for (const nlohmann::json& tv : expected["weights"]["test_vectors"]) {
+    const auto rules = testing::read_hash_rules(kDir + "/state_dict.txt");
+    const auto& r = rules.at(tv["name"].get<std::string>());
+    const float v = testing::hash_weight(testing::fnv1a64(tv["name"].get<std::string>()), tv["i"].get<uint64_t>(),
+                                         r.center, r.scale);
+    CHECK(double(v) == tv["value"].get<double>());
+  }
+
+  LossConfig cfg = LossConfig::preset_config("coprou-official");
+  train::TrainStep<T> step(cfg);
+  train::StepInputs<T> in;
+  in.tgt = &fx.tgt;
+  in.refs = {&fx.ref0, &fx.ref1};
+  in.intrinsics = &fx.K;
+  const LossValues v = step.run(fx.model, in);
+
+  // In float32, find the sampling positions that fell into another bilinear cell than in float64.
+  double grad_tol = tol.grad;
+  if (!std::is_same<T, double>::value) {
+    StepFixture<double> ref;
+    train::TrainStep<double> ref_step(cfg);
+    train::StepInputs<double> rin;
+    rin.tgt = &ref.tgt;
+    rin.refs = {&ref.ref0, &ref.ref1};
+    rin.intrinsics = &ref.K;
+    ref_step.run(ref.model, rin);
+    bool rounding = true;
+    const int crossings = count_cell_crossings(step.objective(), ref_step.objective(), rounding);
+    CHECK(rounding);  // every crossing is a position within float32 resolution of a cell edge
+    if (crossings > 0) {
+      // The README's measured effect of flipping one such pixel decision: up to 2.1e-2·max|g|.
+      grad_tol = 2.5e-2;
+      WARN(crossings << " bilinear cell crossing(s) at float32 rounding distance: gradient tolerance "
+                     << tol.grad << " → " << grad_tol << " (rounding, not a bug; see the comment above)");
+    }
+  }
+
+  // losses
+  for (const char* name : {"photometric", "geometry", "smoothness", "total"}) {
+    const double got = std::string(name) == "photometric" ? v.photometric
+                       : std::string(name) == "geometry"  ? v.geometry
+                       : std::string(name) == "smoothness" ? v.smoothness
+                                                            : v.total;
+    const double want = e64["losses"][name].get<double>();
+    INFO(name << ": got " << got << ", expected " << want);
+    CHECK(std::abs(got - want) / std::abs(want) <= tol.loss);
+  }
+  // auto-masks first: a flip there explains any later mismatch (README §8.3)
+  const char* mask_names[4] = {"0_forward", "0_backward", "1_forward", "1_backward"};
+  for (int t = 0; t < 4; ++t) {
+    const NpyArray m = read_npy(kDir + "/expected/auto_mask_" + mask_names[t] + ".npy");
+    const Tensor4<T>& got = step.objective().term(size_t(t)).mask;
+    REQUIRE(got.size() == m.size());
+    int differ = 0;
+    for (Index i = 0; i < got.size(); ++i) differ += (got.data()[i] > T(0.5)) != (m.values[size_t(i)] > 0.5);
+    INFO("auto-mask " << mask_names[t] << ": " << differ << " pixels differ");
+    CHECK(differ == 0);
+  }
+  // depth and sigma of the target
+  {
+    const NpyArray d = read_npy(kDir + "/expected/tgt_depth.npy"), s = read_npy(kDir + "/expected/tgt_sigma.npy");
+    double dr = 0, sa = 0;
+    for (Index i = 0; i < step.depth(0).size(); ++i) {
+      dr = std::max(dr, std::abs(double(step.depth(0).data()[i]) - d.values[size_t(i)]) / d.values[size_t(i)]);
+      sa = std::max(sa, std::abs(double(step.sigma(0).data()[i]) - s.values[size_t(i)]));
+    }
+    INFO("tgt_depth max rel " << dr << ", tgt_sigma max abs " << sa);
+    CHECK(dr <= tol.depth);
+    CHECK(sa <= tol.sigma);
+  }
+  // poses
+  for (int k = 0; k < 2; ++k)
+    for (int inv = 0; inv < 2; ++inv) {
+      const std::string name = std::string(inv ? "pose_inv_" : "pose_") + std::to_string(k);
+      const NpyArray p = read_npy(kDir + "/expected/" + name + ".npy");
+      const Tensor2<T>& got = step.pose(size_t(k), inv != 0);
+      double err = 0;
+      for (Index i = 0; i < got.size(); ++i) err = std::max(err, std::abs(double(got.data()[i]) - p.values[size_t(i)]));
+      INFO(name << " max abs " << err);
+      CHECK(err <= tol.pose);
+    }
+  // gradients: the nine full tensors, every tensor's L2 norm; keep θ before the step
+  std::map<std::string, std::vector<double>> before, grads;
+  int with_grad = 0;
+  double worst_l2 = 0, worst_grad = 0;
+  fx.model.visit("", nn::ParamVisitor<T>([&](nn::ParamRef<T>& r) {
+    if (r.kind != nn::ParamKind::parameter) return;
+    before[r.name].assign(r.value, r.value + r.size);
+    grads[r.name].assign(r.grad, r.grad + r.size);
+    const nlohmann::json& row = expected["params"][r.name];
+    if (!row.contains("grad_l2")) return;
+    ++with_grad;
+    double l2 = 0;
+    for (int64_t i = 0; i < r.size; ++i) l2 += double(r.grad[i]) * r.grad[i];
+    l2 = std::sqrt(l2);
+    worst_l2 = std::max(worst_l2, std::abs(l2 - row["grad_l2"].get<double>()) / row["grad_l2"].get<double>());
+  }));
+  CHECK(with_grad == 150);
+  INFO("worst grad_l2 relative error " << worst_l2);
+  CHECK(worst_l2 <= std::max(tol.grad_l2, grad_tol));
+  const std::vector<std::string> full = {
+      "posenet/encoder.encoder.conv1.weight",         "posenet/encoder.encoder.layer2.0.downsample.0.weight",
+      "posenet/decoder.net.3.weight",                 "posenet/decoder.net.3.bias",
+      "depthnet/encoder.encoder.conv1.weight",        "depthnet/encoder.encoder.layer1.0.bn1.weight",
+      "depthnet/decoder.decoder.8.conv.conv.weight",  "depthnet/decoder.decoder.10.conv.weight",
+      "depthnet/decoder.decoder.10.conv.bias"};
+  for (const auto& name : full) {
+    const NpyArray g = read_npy(kDir + "/expected/grad/" + file_name(name) + ".npy");
+    const double rel = max_abs_diff(grads.at(name), g.values) / max_abs(g.values);
+    worst_grad = std::max(worst_grad, rel);
+    INFO(name << ": max|g − g_ref|/max|g_ref| = " << rel);
+    CHECK(rel <= grad_tol);
+  }
+  // the tensors without a gradient in the release got exactly zero here
+  for (const char* name : {"depthnet/decoder.decoder.11.conv.weight", "depthnet/decoder.decoder.13.conv.bias"})
+    CHECK(max_abs(grads.at(name)) == 0.0);
+
+  // one AdamW step as the release configures it
+  nn::AdamWOptions o;
+  o.lr = expected["optimizer"]["lr"].get<double>();
+  o.weight_decay = expected["optimizer"]["weight_decay"].get<double>();
+  REQUIRE(o.lr == 1e-4);
+  REQUIRE(o.weight_decay == 0.0);
+  nn::AdamW<T> adam(o);
+  adam.step(fx.model);
+  double worst_update = 0;
+  std::map<std::string, std::vector<double>> after;
+  fx.model.visit("", nn::ParamVisitor<T>([&](nn::ParamRef<T>& r) {
+    if (r.kind == nn::ParamKind::counter) {
+      const std::string module = r.name.substr(0, r.name.rfind('.'));
+      CHECK(*r.count == e64["num_batches_tracked"][module].get<int64_t>());
+      return;
+    }
+    after[r.name].assign(r.value, r.value + r.size);
+    if (r.kind != nn::ParamKind::parameter) return;
+    worst_update = std::max(worst_update, max_abs_diff(after[r.name], before.at(r.name)));
+  }));
+  INFO("largest update " << worst_update);
+  CHECK(worst_update <= o.lr + tol.upd_max_extra);
+  for (const auto& name : full) {
+    const NpyArray u = read_npy(kDir + "/expected/updated/" + file_name(name) + ".npy");
+    const NpyArray g = read_npy(kDir + "/expected/grad/" + file_name(name) + ".npy");
+    const double gmax = max_abs(g.values);
+    double big = 0, small = 0;
+    for (size_t i = 0; i < u.values.size(); ++i) {
+      const double d = std::abs(after.at(name)[i] - u.values[i]);
+      (std::abs(g.values[i]) >= tol.upd_tau * gmax ? big : small) = std::max(
+          std::abs(g.values[i]) >= tol.upd_tau * gmax ? big : small, d);
+    }
+    INFO(name << ": updated max abs " << big << " (|g| ≥ τ·max), " << small << " (others)");
+    CHECK(big <= tol.upd_big);
+    CHECK(small <= 2 * o.lr + tol.upd_small_extra);
+  }
+  for (const char* module : {"posenet/encoder.encoder.bn1", "posenet/encoder.encoder.layer4.1.bn2",
+                             "depthnet/encoder.encoder.bn1", "depthnet/encoder.encoder.layer2.0.downsample.1"})
+    for (const char* buf : {"running_mean", "running_var"}) {
+      const std::string name = std::string(module) + "." + buf;
+      const NpyArray b = read_npy(kDir + "/expected/bn/" + file_name(name) + ".npy");
+      const double err = max_abs_diff(after.at(name), b.values);
+      INFO(name << " max abs " << err);
+      CHECK(err <= tol.bn);
+    }
+  // the dispconvs of scales 1-3 had no gradient and did not move
+  CHECK(max_abs_diff(after.at("depthnet/decoder.decoder.12.conv.weight"),
+                     before.at("depthnet/decoder.decoder.12.conv.weight")) == 0.0);
+}
+
+}  // namespace
+
+TEST_CASE("train-step-s7: one training step in float64 matches the release", "[train][parity]") {
+  run_parity<double>({1e-9, 1e-9, 1e-9, 1e-12, 1e-9, 1e-9, 1e-6, 1e-9, 0.0, 0.0, 1e-12});
+}
+
+TEST_CASE("train-step-s7: one training step in float32 matches the release", "[train][parity]") {
+  run_parity<float>({1e-5, 1e-4, 1e-4, 1e-6, 1e-3, 1e-3, 1e-2, 2.5e-7, 2.5e-7, 1.2e-7, 1e-5});
+}
