@@ -22,6 +22,7 @@
 
 #include "coprou/geometry/pose.hpp"
 #include "coprou/geometry/warp.hpp"
+#include "coprou/io/calib.hpp"
 #include "coprou/io/file.hpp"
 #include "coprou/io/image.hpp"
 #include "coprou/io/png16.hpp"
@@ -67,21 +68,7 @@ std::vector<Eigen::Matrix4d> read_poses(const std::string& path) {
   return out;
 }
 
-Mat3<double> read_p2(const std::string& calib) {
-  std::istringstream in(read_file_text(calib));
-  std::string line;
-  while (std::getline(in, line))
-    if (line.rfind("P2:", 0) == 0) {
-      const std::vector<double> v = numbers(line.substr(3));
-      REQUIRE(v.size() == 12);
-      Mat3<double> K;
-      for (int r = 0; r < 3; ++r)
-        for (int c = 0; c < 3; ++c) K(r, c) = v[static_cast<size_t>(r * 4 + c)];
-      return K;
-    }
-  FAIL("no P2 line in " << calib);
-  return Mat3<double>::Identity();
-}
+Mat3<double> read_p2(const std::string& calib) { return camera_intrinsics(read_kitti_calib(calib), 2, calib); }
 
 std::string frame(const std::string& seq_dir, const std::string& kind, int t) {
   char name[32];

@@ -1,0 +1,300 @@
+// coprou train — the reference training loop of CoProU-VO, composed from the library:
+//   config (train/config.hpp) → dataset + augmentation (train/dataset.hpp) → model
+//   (train/model.hpp) → one step (train/step.hpp) → AdamW (nn/optim.hpp) → checkpoints
+//   (train/checkpoint.hpp) and validation (train/validate.hpp).
+// Read it top to bottom as the training loop of the paper, minus the GPU.
+#include <atomic>
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <unistd.h>
+
+#include "cli.hpp"
+#include "coprou/core/parallel.hpp"
+#include "coprou/core/rng.hpp"
+#include "coprou/io/file.hpp"
+#include "coprou/nn/weights.hpp"
+#include "coprou/train/checkpoint.hpp"
+#include "coprou/train/config.hpp"
+#include "coprou/train/dataset.hpp"
+#include "coprou/train/step.hpp"
+#include "coprou/train/validate.hpp"
+#include "train_report.hpp"
+
+namespace {
+
+const char* kHelp =
+    "usage: coprou train --config CONFIG.json [--out RUN_DIR] [--resume] [--set KEY=VALUE]...\n"
+    "                    [--quiet]\n\n"
+    "Trains the DepthNet and the PoseNet from random weights (hash-free: seeded) on a KITTI-layout\n"
+    "dataset with the CoProU objective. Writes into RUN_DIR (default runs/<config stem>):\n"
+    "  config.json          the resolved configuration (every key)\n"
+    "  log.jsonl            one line per logged step (losses, lr, images/s) and per validation\n"
+    "  initial/, final/     posenet.safetensors and depthnet.safetensors (released names)\n"
+    "  checkpoints/         step_<N>.safetensors: weights, optimiser state, step (atomic)\n"
+    "  --config   nested JSON; every key has a default except dataset.root (docs/training.md)\n"
+    "  --set      override one key, e.g. --set dataset.root=data/synth --set steps=200\n"
+    "             (the value is read as JSON when it parses, else as a string; repeatable)\n"
+    "  --resume   continue from the latest checkpoint in RUN_DIR/checkpoints; the final weights\n"
+    "             equal those of an uninterrupted run byte for byte (same thread count)\n"
+    "  --quiet    no progress bar\n"
+    "Ctrl-C (SIGINT/SIGTERM) writes a checkpoint and stops; --resume continues from it.\n";
+
+std::atomic<int> g_stop_signal{0};
+extern "C" void on_stop_signal(int sig) { g_stop_signal = sig; }
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+/// `--set a.b=v`: parse v as JSON if possible, else keep it as a string.
+void apply_override(nlohmann::ordered_json& j, const std::string& kv, const std::string& file) {
+  const size_t eq = kv.find('=');
+  if (eq == std::string::npos || eq == 0) coprou::fail("train: --set expects KEY=VALUE, got '", kv, "'");
+  const std::string key = kv.substr(0, eq), text = kv.substr(eq + 1);
+  nlohmann::ordered_json value;
+  try {
+    value = nlohmann::ordered_json::parse(text);
+  } catch (const std::exception&) {
+    value = text;
+  }
+  nlohmann::ordered_json* node = &j;
+  size_t start = 0;
+  for (;;) {
+    const size_t dot = key.find('.', start);
+    const std::string part = key.substr(start, dot == std::string::npos ? std::string::npos : dot - start);
+    if (part.empty()) coprou::fail("train: --set key '", key, "' is malformed");
+    if (!node->is_object()) coprou::fail(file, ": --set ", key, ": '", part, "' is inside a non-object");
+    if (dot == std::string::npos) {
+      (*node)[part] = value;
+      return;
+    }
+    node = &(*node)[part];
+    if (node->is_null()) *node = nlohmann::ordered_json::object();
+    start = dot + 1;
+  }
+}
+
+template <typename T>
+void save_network_pair(coprou::train::VoModel<T>& model, const std::string& dir) {
+  fs::create_directories(dir);
+  coprou::nn::save_weights<T>(model.pose, dir + "/posenet.safetensors");
+  coprou::nn::save_weights<T>(model.depth, dir + "/depthnet.safetensors");
+}
+
+/// Random initialisation as the released networks get it without a pretrained encoder:
+/// torchvision's ResNet convs kaiming-normal (fan_out, ReLU: std = √(2/(C_out·k²))), the decoder
+/// convs PyTorch's Conv2d default (weight and bias uniform in ±1/√fan_in), BatchNorm γ = 1,
+/// β = 0. Each tensor draws from its own stream Rng(hash64(seed, tensor index)).
+template <typename T>
+void init_weights(coprou::train::VoModel<T>& model, uint64_t seed) {
+  using namespace coprou;
+  uint64_t index = 0;
+  double last_fan_in = 1;
+  model.visit("", nn::ParamVisitor<T>([&](nn::ParamRef<T>& r) {
+    ++index;
+    if (r.kind != nn::ParamKind::parameter) return;
+    Rng rng(hash64(seed, index));
+    if (r.shape.size() == 4) {
+      last_fan_in = double(r.shape[1] * r.shape[2] * r.shape[3]);
+      if (r.name.find("encoder.encoder.") != std::string::npos) {
+        const double std_dev = std::sqrt(2.0 / double(r.shape[0] * r.shape[2] * r.shape[3]));
+        for (int64_t i = 0; i < r.size; ++i) r.value[i] = T(std_dev * rng.normal());
+      } else {
+        const double bound = 1.0 / std::sqrt(last_fan_in);
+        for (int64_t i = 0; i < r.size; ++i) r.value[i] = T(rng.uniform(-bound, bound));
+      }
+    } else if (r.name.size() > 5 && r.name.compare(r.name.size() - 5, 5, ".bias") == 0 &&
+               r.name.find(".bn") == std::string::npos && r.name.find("downsample.1.") == std::string::npos) {
+      const double bound = 1.0 / std::sqrt(last_fan_in);  // a conv bias follows its weight
+      for (int64_t i = 0; i < r.size; ++i) r.value[i] = T(rng.uniform(-bound, bound));
+    }
+  }));
+}
+
+}  // namespace
+
+int run_train(const std::vector<std::string>& argv_in) {
+  using namespace coprou;
+  using T = float;
+  // --set may repeat: take those out first, the rest goes through the usual parser.
+  std::vector<std::string> argv, sets;
+  for (size_t i = 0; i < argv_in.size(); ++i) {
+    if (argv_in[i] == "--set") {
+      if (i + 1 >= argv_in.size()) fail("train: option --set needs a value");
+      sets.push_back(argv_in[++i]);
+    } else if (argv_in[i].rfind("--set=", 0) == 0) {
+      sets.push_back(argv_in[i].substr(6));
+    } else {
+      argv.push_back(argv_in[i]);
+    }
+  }
+  cli::Args args("train", argv, {"config", "out"}, {"resume", "quiet"});
+  const std::string config_path = args.require("config");
+  nlohmann::ordered_json raw;
+  {
+    const std::string text = read_file_text(config_path);
+    try {
+      raw = nlohmann::ordered_json::parse(text);
+    } catch (const std::exception& e) {
+      std::string msg = e.what();
+      for (char& ch : msg)
+        if (ch == '\n') ch = ' ';
+      fail(config_path, ": not valid JSON (", msg, ")");
+    }
+  }
+  for (const auto& s : sets) apply_override(raw, s, config_path);
+  const train::TrainConfig cfg = train::config_from_json(raw, config_path);
+  const LossConfig loss = cfg.loss_config();
+  const std::string run_dir = args.get("out", "runs/" + fs::path(config_path).stem().string());
+  const bool resume = args.flag("resume"), quiet = args.flag("quiet");
+  const std::string resolved = train::config_to_json(cfg).dump(2) + "\n";
+
+#ifdef _OPENMP
+  if (cfg.threads > 0) omp_set_num_threads(cfg.threads);
+#endif
+
+  // Data: everything is checked before the run directory is touched.
+  train::DatasetOptions dopt;
+  dopt.root = cfg.root;
+  dopt.sequences = cfg.train_sequences;
+  dopt.cameras = cfg.cameras;
+  dopt.frame_interval = cfg.frame_interval;
+  dopt.width = cfg.width;
+  dopt.height = cfg.height;
+  dopt.cache_bytes = size_t(cfg.cache_mib) << 20;
+  train::KittiDataset data(dopt);
+  std::unique_ptr<train::KittiDataset> val_data;
+  if (!cfg.val_sequences.empty()) {
+    train::DatasetOptions vopt = dopt;
+    vopt.sequences = cfg.val_sequences;
+    vopt.cameras = {2};
+    vopt.frame_interval = 1;
+    vopt.cache_bytes = 0;
+    val_data.reset(new train::KittiDataset(vopt));
+  }
+  train::AugmentOptions aug;
+  aug.flip = cfg.flip;
+  aug.scale_crop = cfg.scale_crop;
+  aug.keep_original_intrinsics = cfg.keep_original_intrinsics;
+  const bool augment = cfg.flip || cfg.scale_crop > 0;
+  const int64_t steps_per_epoch = (data.size() + cfg.batch_size - 1) / cfg.batch_size;
+  const int64_t total_steps = cfg.epochs > 0 ? cfg.epochs * steps_per_epoch : cfg.steps;
+
+  // Model and optimiser (per-network learning rates as parameter groups).
+  train::VoModel<T> model(cfg.depth_width, cfg.pose_width, 4);
+  init_weights(model, cfg.seed);
+  nn::AdamWOptions ao;
+  ao.lr = cfg.lr;
+  ao.weight_decay = cfg.weight_decay;
+  nn::AdamW<T> opt(ao, {{"posenet/", cfg.pose_lr > 0 ? cfg.pose_lr : cfg.lr, cfg.weight_decay},
+                        {"depthnet/", cfg.lr, cfg.weight_decay}});
+  const nn::MultiStepFactor schedule{cfg.milestones, cfg.gamma};
+
+  fs::create_directories(run_dir + "/checkpoints");
+  const std::string log_path = run_dir + "/log.jsonl";
+  int64_t step = 0;
+  if (resume) {
+    const std::string ckpt = train::latest_checkpoint(run_dir + "/checkpoints");
+    if (ckpt.empty()) fail(run_dir, "/checkpoints: no checkpoint to resume from");
+    const train::CheckpointInfo info = train::load_checkpoint(ckpt, model, opt);
+    if (info.config_json != resolved)
+      fail(ckpt, ": the checkpoint was written with another configuration (see ", run_dir, "/config.json)");
+    step = info.step;
+    train_report::truncate_log(log_path, step);
+    std::cerr << "coprou train: resuming " << run_dir << " at step " << step << "\n";
+  } else {
+    if (fs::exists(log_path) || !train::latest_checkpoint(run_dir + "/checkpoints").empty())
+      fail(run_dir, ": already holds a run (use --resume to continue it, or --out for a new folder)");
+    write_file_atomic(run_dir + "/config.json", resolved);
+    save_network_pair(model, run_dir + "/initial");
+    write_file_atomic(log_path, std::string());
+  }
+
+  std::signal(SIGINT, on_stop_signal);
+  std::signal(SIGTERM, on_stop_signal);
+  train::TrainStep<T> trainer(loss);
+  train::Batch<T> batch;
+  train::SampleOrder order;
+  std::vector<int64_t> indices;
+  train_report::Progress progress(total_steps, cfg.batch_size, quiet || !isatty(2));
+  std::ofstream log(log_path, std::ios::app);
+  const auto t_start = Clock::now();
+  auto checkpoint = [&](int64_t s) {
+    train::CheckpointInfo info{s, cfg.seed, resolved};
+    train::save_checkpoint(run_dir + "/checkpoints/" + train::checkpoint_name(s), model, opt, info);
+  };
+  auto validate = [&](int64_t s) {
+    if (!val_data) return;
+    train::ValidationOptions vo;
+    vo.loss = loss;
+    for (int q = 0; q < int(val_data->sequence_names().size()); ++q) {
+      const train::ValidationResult r = train::validate_sequence(model, *val_data, q, vo);
+      const nlohmann::ordered_json j = train_report::validation_json(r);
+      log << nlohmann::ordered_json{{"step", s}, {"validation", j}}.dump() << "\n" << std::flush;
+      progress.message(train_report::validation_line(s, r));
+    }
+  };
+
+  bool interrupted = false;
+  while (step < total_steps) {
+    if (g_stop_signal) {
+      interrupted = true;
+      break;
+    }
+    const double elapsed = std::chrono::duration<double>(Clock::now() - t_start).count();
+    if (cfg.max_train_seconds > 0 && elapsed >= cfg.max_train_seconds) {
+      progress.message("time limit of " + std::to_string(cfg.max_train_seconds) + " s reached at step " +
+                       std::to_string(step));
+      break;
+    }
+    order.batch_indices(cfg.seed, data.size(), step, cfg.batch_size, indices);
+    data.load_batch(indices, augment ? &aug : nullptr, cfg.seed, step, batch);
+    train::StepInputs<T> in;
+    in.tgt = &batch.tgt;
+    in.refs = {&batch.refs[0], &batch.refs[1]};
+    in.intrinsics = &batch.intrinsics;
+    const LossValues v = trainer.run(model, in);
+    if (!std::isfinite(v.total)) fail("train: the loss became ", v.total, " at step ", step, " (lower lr?)");
+    if (cfg.grad_clip > 0) nn::clip_grad_norm<T>(model, cfg.grad_clip);
+    opt.lr_scale = schedule.factor(step);
+    opt.step(model);
+    ++step;
+    progress.update(step, v);
+    if (step % cfg.log_every == 0 || step == total_steps)
+      log << train_report::step_json(step, v, opt.lr_for("depthnet/"), progress).dump() << "\n" << std::flush;
+    if (cfg.checkpoint_every > 0 && step % cfg.checkpoint_every == 0) checkpoint(step);
+    if (cfg.validate_every > 0 && step % cfg.validate_every == 0 && step < total_steps) validate(step);
+  }
+  progress.finish();
+  if (interrupted) {
+    checkpoint(step);
+    std::cerr << "coprou train: stopped by signal at step " << step << "; checkpoint written, continue with --resume\n";
+    return 130;
+  }
+  checkpoint(step);
+  save_network_pair(model, run_dir + "/final");
+  validate(step);
+  const double secs = std::chrono::duration<double>(Clock::now() - t_start).count();
+  write_file_atomic(run_dir + "/train_summary.json",
+                    nlohmann::ordered_json{{"steps", step},
+                                           {"train_seconds", progress.train_seconds()},
+                                           {"wall_seconds", secs},
+                                           {"images_per_second", progress.images_per_second()},
+                                           {"samples", data.size()}}
+                            .dump(2) +
+                        "\n");
+  std::cerr << "coprou train: " << step << " steps in " << progress.train_seconds() << " s; final weights in "
+            << run_dir << "/final\n";
+  return 0;
+}
+
+namespace {
+coprou::cli::Command reg("train", "train the DepthNet and PoseNet on a KITTI-layout dataset", kHelp, run_train);
+}  // namespace
