@@ -45,6 +45,7 @@ const char* kHelp =
     "  --resume   continue from the latest checkpoint in RUN_DIR/checkpoints; the final weights\n"
     "             equal those of an uninterrupted run byte for byte (same thread count)\n"
     "  --quiet    no progress bar\n"
+    "  --stop-after N  stop after step N with a checkpoint, as Ctrl-C would (to test resuming)\n"
     "Ctrl-C (SIGINT/SIGTERM) writes a checkpoint and stops; --resume continues from it.\n";
 
 std::atomic<int> g_stop_signal{0};
@@ -135,7 +136,7 @@ int run_train(const std::vector<std::string>& argv_in) {
       argv.push_back(argv_in[i]);
     }
   }
-  cli::Args args("train", argv, {"config", "out"}, {"resume", "quiet"});
+  cli::Args args("train", argv, {"config", "out", "stop-after"}, {"resume", "quiet"});
   const std::string config_path = args.require("config");
   nlohmann::ordered_json raw;
   {
@@ -154,6 +155,7 @@ int run_train(const std::vector<std::string>& argv_in) {
   const LossConfig loss = cfg.loss_config();
   const std::string run_dir = args.get("out", "runs/" + fs::path(config_path).stem().string());
   const bool resume = args.flag("resume"), quiet = args.flag("quiet");
+  const long long stop_after = args.get_int("stop-after", -1);
   const std::string resolved = train::config_to_json(cfg).dump(2) + "\n";
 
 #ifdef _OPENMP
@@ -244,7 +246,7 @@ int run_train(const std::vector<std::string>& argv_in) {
 
   bool interrupted = false;
   while (step < total_steps) {
-    if (g_stop_signal) {
+    if (g_stop_signal || step == stop_after) {
       interrupted = true;
       break;
     }
@@ -275,8 +277,8 @@ int run_train(const std::vector<std::string>& argv_in) {
   progress.finish();
   if (interrupted) {
     checkpoint(step);
-    std::cerr << "coprou train: stopped by signal at step " << step << "; checkpoint written, continue with --resume\n";
-    return 130;
+    std::cerr << "coprou train: stopped at step " << step << "; checkpoint written, continue with --resume\n";
+    return g_stop_signal ? 130 : 0;
   }
   checkpoint(step);
   save_network_pair(model, run_dir + "/final");

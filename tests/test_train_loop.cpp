@@ -1,0 +1,206 @@
+// The trainer end to end on a tiny synthetic dataset (seconds): the loss decreases, a run stopped
+// and resumed equals an uninterrupted run byte for byte, a checkpoint round-trips, and bad
+// configurations fail with one line naming the key while writing nothing.
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <string>
+#include <unistd.h>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "coprou/core/rng.hpp"
+#include "coprou/train/checkpoint.hpp"
+#include "coprou/train/config.hpp"
+
+using namespace coprou;
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string base_dir() { return std::string(COPROU_BINARY_DIR) + "/test_train_loop." + std::to_string(getpid()); }
+
+std::string slurp(const std::string& p) {
+  std::ifstream in(p, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+
+struct Run {
+  int status;
+  std::string err;
+};
+
+Run coprou_cmd(const std::string& args) {
+  fs::create_directories(base_dir());
+  const std::string err = base_dir() + "/stderr";
+  const std::string cmd = std::string(COPROU_BINARY_DIR) + "/bin/coprou " + args + " >/dev/null 2>'" + err + "'";
+  const int rc = std::system(cmd.c_str());
+  return Run{WEXITSTATUS(rc), slurp(err)};
+}
+
+/// A tiny two-sequence synthetic dataset (64×32, 24 frames), one per test process.
+std::string dataset() {
+  static std::string root;
+  if (!root.empty()) return root;
+  root = base_dir() + "/data";
+  const Run r = coprou_cmd("synth --out '" + root + "' --sequences 2 --frames 24 --width 64 --height 32 --seed 3");
+  REQUIRE(r.status == 0);
+  return root;
+}
+
+std::string write_config(const std::string& name, const std::string& json) {
+  const std::string path = base_dir() + "/" + name + ".json";
+  fs::create_directories(base_dir());
+  std::ofstream(path) << json;
+  return path;
+}
+
+std::string tiny_config(const std::string& extra = "") {
+  return R"({"dataset": {"root": ")" + dataset() +
+         R"(", "train_sequences": ["00"], "val_sequences": ["01"], "width": 64, "height": 32},
+  "batch_size": 2, "steps": 6, "checkpoint_every": 2, "validate_every": 0, "seed": 5, "threads": 2,
+  "model": {"depth_width": 0.125, "pose_width": 0.125})" +
+         extra + "}";
+}
+
+std::vector<double> logged_totals(const std::string& log) {
+  std::vector<double> v;
+  std::istringstream in(slurp(log));
+  std::string line;
+  while (std::getline(in, line)) {
+    const auto j = nlohmann::json::parse(line);
+    if (j.contains("loss")) v.push_back(j["loss"]["total"].get<double>());
+  }
+  return v;
+}
+
+}  // namespace
+
+TEST_CASE("train: a stopped and resumed run equals an uninterrupted one byte for byte", "[train][resume]") {
+  const std::string cfg = write_config("resume", tiny_config());
+  const std::string a = base_dir() + "/run_a", b = base_dir() + "/run_b";
+  REQUIRE(coprou_cmd("train --config '" + cfg + "' --out '" + a + "' --quiet").status == 0);
+  const Run stop = coprou_cmd("train --config '" + cfg + "' --out '" + b + "' --quiet --stop-after 3");
+  REQUIRE(stop.status == 0);
+  CHECK(fs::exists(b + "/checkpoints/" + train::checkpoint_name(3)));
+  CHECK_FALSE(fs::exists(b + "/final"));
+  // a second start without --resume refuses to overwrite the run
+  const Run again = coprou_cmd("train --config '" + cfg + "' --out '" + b + "' --quiet");
+  CHECK(again.status != 0);
+  CHECK(again.err.find("--resume") != std::string::npos);
+  REQUIRE(coprou_cmd("train --config '" + cfg + "' --out '" + b + "' --quiet --resume").status == 0);
+  for (const char* f : {"final/posenet.safetensors", "final/depthnet.safetensors", "checkpoints/step_00000006.safetensors"}) {
+    INFO(f);
+    const std::string x = slurp(a + "/" + f), y = slurp(b + "/" + f);
+    REQUIRE(!x.empty());
+    CHECK(x == y);
+  }
+  CHECK(logged_totals(a + "/log.jsonl") == logged_totals(b + "/log.jsonl"));
+  // the initial weights differ from the final ones (the run trained)
+  CHECK(slurp(a + "/initial/posenet.safetensors") != slurp(a + "/final/posenet.safetensors"));
+}
+
+TEST_CASE("train: the loss decreases over a short run", "[train]") {
+  const std::string cfg = write_config("decrease", tiny_config(R"(, "lr": 1e-3, "augment": {"flip": false, "scale_crop": 0})"));
+  const std::string out = base_dir() + "/run_dec";
+  REQUIRE(coprou_cmd("train --config '" + cfg + "' --out '" + out + "' --quiet --set steps=40 --set checkpoint_every=0").status == 0);
+  const std::vector<double> t = logged_totals(out + "/log.jsonl");
+  REQUIRE(t.size() == 40);
+  double first = 0, last = 0;
+  for (int i = 0; i < 8; ++i) first += t[size_t(i)] / 8, last += t[t.size() - 1 - size_t(i)] / 8;
+  INFO("mean total of the first 8 steps " << first << ", of the last 8 " << last);
+  CHECK(last < first - 0.05);
+}
+
+TEST_CASE("train: a checkpoint round-trips the model and the optimiser", "[train][checkpoint]") {
+  train::VoModel<float> model(0.125, 0.125);
+  Rng rng(9);
+  model.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
+    if (r.kind == nn::ParamKind::counter) *r.count = 7;
+    else
+      for (int64_t i = 0; i < r.size; ++i) {
+        r.value[i] = float(rng.uniform(-1, 1));
+        if (r.grad) r.grad[i] = float(rng.uniform(-1, 1));
+      }
+  }));
+  nn::AdamW<float> opt;
+  opt.step(model);
+  opt.step(model);
+  fs::create_directories(base_dir());
+  const std::string p1 = base_dir() + "/ck1.safetensors", p2 = base_dir() + "/ck2.safetensors";
+  train::save_checkpoint(p1, model, opt, {2, 5, "{\"x\": 1}"});
+  train::VoModel<float> model2(0.125, 0.125);
+  nn::AdamW<float> opt2;
+  const train::CheckpointInfo info = train::load_checkpoint(p1, model2, opt2);
+  CHECK(info.step == 2);
+  CHECK(info.seed == 5);
+  CHECK(info.config_json == "{\"x\": 1}");
+  CHECK(opt2.steps() == 2);
+  train::save_checkpoint(p2, model2, opt2, info);
+  CHECK(slurp(p1) == slurp(p2));
+  // the same next step from both
+  for (auto* m : {&model, &model2})
+    m->visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
+      if (r.grad)
+        for (int64_t i = 0; i < r.size; ++i) r.grad[i] = 0.5f;
+    }));
+  opt.step(model);
+  opt2.step(model2);
+  train::save_checkpoint(p1, model, opt, info);
+  train::save_checkpoint(p2, model2, opt2, info);
+  CHECK(slurp(p1) == slurp(p2));
+  // a wrong file is one clear error
+  std::ofstream(base_dir() + "/junk.safetensors") << "not a checkpoint";
+  CHECK_THROWS_WITH(train::load_checkpoint(base_dir() + "/junk.safetensors", model2, opt2),
+                    Catch::Contains("junk.safetensors"));
+}
+
+TEST_CASE("train: bad configurations fail with one line naming the key and write nothing", "[train][config]") {
+  const std::string root = dataset();
+  struct Case {
+    std::string json, expect;
+  };
+  const std::vector<Case> cases = {
+      {R"({"dataset": {"root": "R", "widht": 64}})", "dataset.widht"},
+      {R"({"dataset": {"root": "R", "width": "64"}})", "dataset.width"},
+      {R"({"dataset": {"root": "R", "width": 3}})", "dataset.width"},
+      {R"({"dataset": {"root": "R"}, "batch_size": 0})", "batch_size"},
+      {R"({"dataset": {"root": "R"}, "lr": -1})", "'lr'"},
+      {R"({"dataset": {"root": "R"}, "preset": "sc-dept"})", "preset"},
+      {R"({"dataset": {"root": "R"}, "loss": {"scales": 9}})", "loss.scales"},
+      {R"({"dataset": {"root": "R"}, "loss": {"sampling": "bilinear"}})", "loss.sampling"},
+      {R"({"dataset": {"root": "R"}, "loss": {"w_fancy": 1}})", "loss.w_fancy"},
+      {R"({"dataset": {"root": "R"}, "augment": {"flip": 1}})", "augment.flip"},
+      {R"({"dataset": {"root": "R"}, "lr_schedule": {"milestones": [0]}})", "lr_schedule.milestones"},
+      {R"({"dataset": {"root": "R"}, "model": []})", "model"},
+      {R"({"dataset": {}})", "dataset.root"},
+      {R"({"dataset": {"root": "R"}, "steps": 1,})", "not valid JSON"},
+      {R"({"dataset": {"root": "/nonexistent/coprou"}})", "/nonexistent/coprou"},
+  };
+  int i = 0;
+  for (const auto& c : cases) {
+    std::string json = c.json;
+    const size_t at = json.find("\"R\"");
+    if (at != std::string::npos) json.replace(at, 3, "\"" + root + "\"");
+    const std::string cfg = write_config("bad" + std::to_string(i), json);
+    const std::string out = base_dir() + "/bad_run" + std::to_string(i++);
+    const Run r = coprou_cmd("train --config '" + cfg + "' --out '" + out + "' --quiet");
+    INFO(c.json << " → " << r.err);
+    CHECK(r.status != 0);
+    CHECK(r.err.rfind("coprou: error: ", 0) == 0);
+    CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
+    CHECK(r.err.find(c.expect) != std::string::npos);
+    CHECK_FALSE(fs::exists(out));
+  }
+  // the resolved configuration reads back to itself
+  const train::TrainConfig c = train::config_from_json(nlohmann::ordered_json::parse(tiny_config(R"(, "loss": {"scales": 3, "auto_mask": false})")), "x.json");
+  const nlohmann::ordered_json j = train::config_to_json(c);
+  CHECK(train::config_to_json(train::config_from_json(j, "resolved.json")) == j);
+  CHECK(c.loss_config().scales == 3);
+  CHECK_FALSE(c.loss_config().auto_mask);
+}
