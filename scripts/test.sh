@@ -6,17 +6,7 @@ cd "$(dirname "$0")/.."
 BUILD_DIR="${1:-build}"
 JOBS="${JOBS:-$(nproc)}"
 
-need=()
-for pkg in cmake g++ make libeigen3-dev catch2 nlohmann-json3-dev libstb-dev; do
-  dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
-done
-if [ "${#need[@]}" -gt 0 ]; then
-  echo "scripts/test.sh: installing ${need[*]}"
-  SUDO=""
-  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}"
-fi
+bash scripts/install_deps.sh
 
 SHARED_ARG=()
 [ -n "${COPROU_SHARED_DIR:-}" ] && SHARED_ARG=("-DCOPROU_SHARED_DIR=${COPROU_SHARED_DIR}")

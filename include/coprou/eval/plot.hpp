@@ -115,9 +115,19 @@ struct Frame {
 
 }  // namespace svg
 
-/// Top-down trajectory: x to the right, z (forward) up, one metre the same length on both axes.
-inline std::string trajectory_svg(const EvalResult& r, const std::string& title) {
-  check(!r.gt.empty(), "plot: no ground truth to draw");
+/// One aligned prediction to draw beside the ground truth.
+struct PlotTrack {
+  std::string label;
+  const EvalResult* result;
+};
+
+/// Top-down trajectories: x to the right, z (forward) up, one metre the same length on both
+/// axes; the ground truth of the first track and every track's aligned prediction.
+inline std::string trajectories_svg(const std::vector<PlotTrack>& tracks, const std::string& title,
+                                    const std::string& footer) {
+  check(!tracks.empty() && !tracks[0].result->gt.empty(), "plot: no ground truth to draw");
+  static const char* colours[] = {"#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd"};
+  const EvalResult& r0 = *tracks[0].result;
   double xmin = 1e300, xmax = -1e300, zmin = 1e300, zmax = -1e300;
   auto grow = [&](const Eigen::Matrix4d& T) {
     xmin = std::min(xmin, T(0, 3));
@@ -125,8 +135,9 @@ inline std::string trajectory_svg(const EvalResult& r, const std::string& title)
     zmin = std::min(zmin, T(2, 3));
     zmax = std::max(zmax, T(2, 3));
   };
-  for (const auto& T : r.gt) grow(T);
-  for (const auto& T : r.aligned_pred) grow(T);
+  for (const auto& T : r0.gt) grow(T);
+  for (const auto& t : tracks)
+    for (const auto& T : t.result->aligned_pred) grow(T);
   // Equal aspect: widen the shorter range about its centre, with a 5 % margin.
   const double span = std::max({xmax - xmin, zmax - zmin, 1e-6}) * 1.05;
   const double cx = 0.5 * (xmin + xmax), cz = 0.5 * (zmin + zmax);
@@ -135,22 +146,30 @@ inline std::string trajectory_svg(const EvalResult& r, const std::string& title)
   std::string s = svg::header(W, H);
   s += svg::text(W / 2.0, 22, title, "middle", 14);
   s += fr.draw("x [m]", "z [m]");
-  std::vector<std::pair<double, double>> g, p;
-  for (const auto& T : r.gt) g.emplace_back(fr.px(T(0, 3)), fr.py(T(2, 3)));
-  for (const auto& T : r.aligned_pred) p.emplace_back(fr.px(T(0, 3)), fr.py(T(2, 3)));
+  std::vector<std::pair<double, double>> g;
+  for (const auto& T : r0.gt) g.emplace_back(fr.px(T(0, 3)), fr.py(T(2, 3)));
   s += svg::polyline(g, "#222", 1.5);
-  s += svg::polyline(p, "#d62728", 1.5);
-  // Legend and the start point (the rebased origin).
   s += svg::line(85, 60, 105, 60, "#222", 2) + svg::text(110, 64, "ground truth", "start", 11);
-  s += svg::line(85, 76, 105, 76, "#d62728", 2) +
-       svg::text(110, 80, std::string("prediction (") + alignment_name(r.align) + ")", "start", 11);
-  s += "<circle cx=\"" + svg::num(fr.px(r.gt[r.pred_frames.front()](0, 3))) + "\" cy=\"" +
-       svg::num(fr.py(r.gt[r.pred_frames.front()](2, 3))) + "\" r=\"3\" fill=\"#222\"/>\n";
+  for (size_t i = 0; i < tracks.size(); ++i) {
+    const char* c = colours[i % 5];
+    std::vector<std::pair<double, double>> p;
+    for (const auto& T : tracks[i].result->aligned_pred) p.emplace_back(fr.px(T(0, 3)), fr.py(T(2, 3)));
+    s += svg::polyline(p, c, 1.5);
+    const double y = 76 + 16 * double(i);
+    s += svg::line(85, y, 105, y, c, 2) + svg::text(110, y + 4, tracks[i].label, "start", 11);
+  }
+  s += "<circle cx=\"" + svg::num(fr.px(r0.gt[r0.pred_frames.front()](0, 3))) + "\" cy=\"" +
+       svg::num(fr.py(r0.gt[r0.pred_frames.front()](2, 3))) + "\" r=\"3\" fill=\"#222\"/>\n";
+  s += svg::text(W / 2.0, H - 12, footer, "middle", 12);
+  return s + "</svg>\n";
+}
+
+/// Top-down trajectory of one prediction, with its metrics underneath.
+inline std::string trajectory_svg(const EvalResult& r, const std::string& title) {
   char info[160];
   std::snprintf(info, sizeof info, "ATE %.2f m   t_err %.2f %%   r_err %.2f deg/100 m", r.ate, r.t_err, r.r_err);
-  s += svg::text(W / 2.0, H - 12, r.no_segments ? std::string("ATE ") + svg::num(r.ate, 2) + " m   (no segments)" : info,
-                 "middle", 12);
-  return s + "</svg>\n";
+  const std::string footer = r.no_segments ? std::string("ATE ") + svg::num(r.ate, 2) + " m   (no segments)" : info;
+  return trajectories_svg({{std::string("prediction (") + alignment_name(r.align) + ")", &r}}, title, footer);
 }
 
 /// Mean t_err [%] and r_err [deg/100 m] per segment length, side by side.
