@@ -221,7 +221,7 @@ int run_train(const std::vector<std::string>& argv_in) {
 
   std::signal(SIGINT, on_stop_signal);
   std::signal(SIGTERM, on_stop_signal);
-  train::TrainStep<T> trainer(loss);
+  train::TrainStep<T> trainer(loss), warmup_trainer(cfg.warmup_loss_config());
   train::Batch<T> batch;
   train::SampleOrder order;
   std::vector<int64_t> indices;
@@ -262,7 +262,7 @@ int run_train(const std::vector<std::string>& argv_in) {
     in.tgt = &batch.tgt;
     in.refs = {&batch.refs[0], &batch.refs[1]};
     in.intrinsics = &batch.intrinsics;
-    const LossValues v = trainer.run(model, in);
+    const LossValues v = (step < cfg.uncertainty_warmup_steps ? warmup_trainer : trainer).run(model, in);
     if (!std::isfinite(v.total)) fail("train: the loss became ", v.total, " at step ", step, " (lower lr?)");
     if (cfg.grad_clip > 0) nn::clip_grad_norm<T>(model, cfg.grad_clip);
     opt.lr_scale = schedule.factor(step);

@@ -56,6 +56,18 @@ struct TrainConfig {
   std::string preset = "coprou-official";
   nlohmann::ordered_json loss_overrides = nlohmann::ordered_json::object();
   double depth_width = 1.0, pose_width = 1.0;
+  /// The first N steps train without uncertainty (σ_eff `none`, plain geometry weighting), then
+  /// the preset's σ_eff: from random weights Σ → 0 otherwise drags the shared decoder into a
+  /// saturated, constant depth within a few dozen steps (docs/training.md).
+  int64_t uncertainty_warmup_steps = 0;
+
+  /// The loss of the warm-up steps: the configured one without uncertainty.
+  LossConfig warmup_loss_config() const {
+    LossConfig c = loss_config();
+    c.uncertainty = UncertaintyMode::none;
+    c.geometry_weighting = GeometryWeighting::plain;
+    return c;
+  }
 
   /// The preset with every `loss.*` override applied.
   LossConfig loss_config() const {
@@ -193,6 +205,7 @@ inline TrainConfig config_from_json(const nlohmann::ordered_json& j, const std::
   top.integer("validate_every", c.validate_every, 0, 1ll << 40);
   top.integer("log_every", c.log_every, 1, 1ll << 40);
   top.integer("threads", c.threads, 0, 1024);
+  top.integer("uncertainty_warmup_steps", c.uncertainty_warmup_steps, 0, 1ll << 40);
   top.number("max_train_seconds", c.max_train_seconds, 0, 1e9);
   top.number("lr", c.lr, 0, 1);
   top.number("pose_lr", c.pose_lr, 0, 1);
@@ -280,6 +293,7 @@ inline nlohmann::ordered_json config_to_json(const TrainConfig& c) {
   j["validate_every"] = c.validate_every;
   j["log_every"] = c.log_every;
   j["threads"] = c.threads;
+  j["uncertainty_warmup_steps"] = c.uncertainty_warmup_steps;
   j["max_train_seconds"] = c.max_train_seconds;
   j["preset"] = c.preset;
   j["lr"] = c.lr;
