@@ -398,6 +398,182 @@ TEST_CASE("nearest and bilinear upsampling, channel concatenation", "[nn][upsamp
   }));
 }
 
+TEST_CASE("nearest upsampling to a given size follows PyTorch's rule", "[nn][upsample]") {
+  // Source indices of F.interpolate(size=…, mode='nearest'), printed by PyTorch 1.13.
+  struct Case {
+    Index in, out;
+    std::vector<Index> src;
+  };
+  const std::vector<Case> cases = {
+      {3, 5, {0, 0, 1, 1, 2}},
+      {2, 3, {0, 0, 1}},
+      {1, 2, {0, 0}},
+      {4, 7, {0, 0, 1, 1, 2, 2, 3}},
+      {5, 3, {0, 1, 3}},
+      {7, 13, {0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6}},
+      {13, 25, {0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 8, 8, 9, 9, 10, 10, 11, 11, 12}}};
+  for (const auto& c : cases) {
+    Tensor4<double> x(1, 1, 1, c.in), y;
+    for (Index i = 0; i < c.in; ++i) x(0, 0, 0, i) = double(i);
+    nn::upsample_nearest_to_forward(x, y, 1, c.out);
+    REQUIRE(y.dimension(3) == c.out);
+    std::vector<Index> got;
+    for (Index j = 0; j < c.out; ++j) got.push_back(static_cast<Index>(y(0, 0, 0, j)));
+    INFO(c.in << " -> " << c.out);
+    CHECK(got == c.src);
+  }
+  // The product is taken in float as PyTorch does: 2 → 82 maps output 41 to 0 (PyTorch prints
+  // 0, 0, 0, 1, 1 for outputs 39 … 43), where the exact ⌊41·2/82⌋ would be 1.
+  {
+    Tensor4<double> x(1, 1, 1, 2), y;
+    x.setValues({{{{0.0, 1.0}}}});
+    nn::upsample_nearest_to_forward(x, y, 1, 82);
+    CHECK(y(0, 0, 0, 40) == 0.0);
+    CHECK(y(0, 0, 0, 41) == 0.0);
+    CHECK(y(0, 0, 0, 42) == 1.0);
+  }
+
+  Rng rng(29);
+  // Exact ×2 is the fixed ×2 upsampling, bit for bit, forward and backward.
+  {
+    Tensor4<double> x(2, 3, 5, 7), a, b, da(2, 3, 5, 7), db(2, 3, 5, 7);
+    fill_uniform(x, rng);
+    nn::upsample_nearest_forward(x, a, 2);
+    nn::upsample_nearest_to_forward(x, b, 10, 14);
+    REQUIRE(shape_of(a) == shape_of(b));
+    bool same = true;
+    for (Index i = 0; i < a.size(); ++i) same = same && a.data()[i] == b.data()[i];
+    CHECK(same);
+    Tensor4<double> g(dims_of(a));
+    fill_uniform(g, rng);
+    da.setZero();
+    db.setZero();
+    nn::upsample_nearest_backward(g, da, 2);
+    nn::upsample_nearest_to_backward(g, db);
+    for (Index i = 0; i < da.size(); ++i) same = same && da.data()[i] == db.data()[i];
+    CHECK(same);
+  }
+  // Gradients at sizes that are not ×2 (the ceil-halved skips of an odd input), shrinking too.
+  Tensor4<double> x(2, 2, 3, 4), y, dx;
+  fill_uniform(x, rng);
+  struct Size {
+    Index h, w;
+  };
+  for (const Size s : {Size{5, 7}, Size{6, 8}, Size{7, 9}, Size{3, 4}, Size{2, 3}, Size{1, 13}}) {
+    nn::NearestCache nc;  // shared by forward and backward, as in a network
+    auto fwd = [&]() -> const Tensor4<double>& {
+      nn::upsample_nearest_to_forward(x, y, s.h, s.w, nc);
+      return y;
+    };
+    REQUIRE(shape_of(fwd()) == std::vector<int64_t>{2, 2, s.h, s.w});
+    const std::string name = "nearest to " + std::to_string(s.h) + "x" + std::to_string(s.w);
+    REQUIRE_GRAD(vjp<4>(name, x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
+      resize_zero(dx, dims_of(x));
+      nn::upsample_nearest_to_backward(dy, dx, nc);
+      std::copy(dx.data(), dx.data() + dx.size(), g);
+    }));
+    // A wrong scatter (every gradient sent to its row's first column) fails the same check.
+    const auto wrong = vjp<4>(name + " wrong", x.data(), x.size(), fwd, [&](const Tensor4<double>& dy, double* g) {
+      resize_zero(dx, dims_of(x));
+      for (Index bc = 0; bc < 4; ++bc)
+        for (Index i = 0; i < s.h; ++i)
+          for (Index j = 0; j < s.w; ++j) dx.data()[bc * 12 + nc.iy[i] * 4] += dy.data()[(bc * s.h + i) * s.w + j];
+      std::copy(dx.data(), dx.data() + dx.size(), g);
+    });
+    CHECK_FALSE(wrong.ok);
+  }
+  // The tables are rebuilt only when a size changes (no allocation in steady state).
+  nn::NearestCache nc;
+  nn::upsample_nearest_to_forward(x, y, 5, 7, nc);
+  const Index* table = nc.ix.data();
+  nn::upsample_nearest_to_forward(x, y, 5, 7, nc);
+  resize_zero(dx, dims_of(x));
+  nn::upsample_nearest_to_backward(y, dx, nc);
+  CHECK(nc.ix.data() == table);
+}
+
+TEST_CASE("reflection padding along a dimension of size 1 replicates the only cell", "[nn][conv]") {
+  Rng rng(31);
+  struct Size {
+    Index h, w;
+  };
+  for (const Size s : {Size{1, 5}, Size{4, 1}, Size{1, 1}}) {
+    nn::Conv2d<double> conv(2, 3, 3, 1, 1, true, nn::Padding::reflect);
+    fill_uniform(conv.weight.value, rng);
+    fill_uniform(conv.bias.value, rng);
+    Tensor4<double> x(2, 2, s.h, s.w), y;
+    fill_uniform(x, rng);
+    nn::ConvScratch<double> scratch;
+    conv.forward(x, y, scratch);
+    REQUIRE(shape_of(y) == std::vector<int64_t>{2, 3, s.h, s.w});
+    auto src = [](Index i, Index n) -> Index {
+      if (n == 1) return 0;
+      if (i < 0) return -i;
+      return i >= n ? 2 * n - 2 - i : i;
+    };
+    double worst = 0;
+    for (Index b = 0; b < 2; ++b)
+      for (Index o = 0; o < 3; ++o)
+        for (Index oy = 0; oy < s.h; ++oy)
+          for (Index ox = 0; ox < s.w; ++ox) {
+            double v = conv.bias.value(o);
+            for (Index c = 0; c < 2; ++c)
+              for (Index ky = 0; ky < 3; ++ky)
+                for (Index kx = 0; kx < 3; ++kx)
+                  v += conv.weight.value(o, c, ky, kx) * x(b, c, src(oy - 1 + ky, s.h), src(ox - 1 + kx, s.w));
+            worst = std::max(worst, std::abs(v - y(b, o, oy, ox)));
+          }
+    CHECK(worst < 1e-12);
+    const std::string name = "conv reflect at " + std::to_string(s.h) + "x" + std::to_string(s.w);
+    check_layer<nn::Conv2d<double>, nn::ConvScratch<double>>(name, conv, x);
+  }
+  // Reflection still needs padding < size where the size is above 1 (PyTorch's rule).
+  nn::Conv2d<double> wide(1, 1, 5, 1, 2, false, nn::Padding::reflect);
+  Tensor4<double> x(1, 1, 2, 6), y;
+  x.setConstant(1.0);
+  nn::ConvScratch<double> scratch;
+  CHECK_THROWS_WITH(wide.forward(x, y, scratch), Catch::Contains("reflection padding 2"));
+}
+
+TEST_CASE("one im2col scratch shared by convs of different sizes", "[nn][conv]") {
+  Rng rng(37);
+  nn::Conv2d<double> a(3, 4, 3, 1, 1, true), b(4, 2, 3, 2, 1, false, nn::Padding::reflect), c(4, 4, 7, 2, 3);
+  for (auto* conv : {&a, &b, &c}) fill_uniform(conv->weight.value, rng);
+  Tensor4<double> x(2, 3, 9, 11);
+  fill_uniform(x, rng);
+  // Each conv with its own scratch, then all three through one scratch: the same values.
+  auto run = [&](nn::ConvScratch<double>& sa, nn::ConvScratch<double>& sb, nn::ConvScratch<double>& sc,
+                 std::vector<double>& out) {
+    Tensor4<double> ya, yb, yc, dya, dyb, dyc, dxa(dims_of(x)), dxb, dxc;
+    a.forward(x, ya, sa);
+    b.forward(ya, yb, sb);
+    c.forward(ya, yc, sc);
+    dyb = yb;
+    dyc = yc;
+    resize_zero(dxb, dims_of(ya));
+    b.backward(ya, dyb, &dxb, sb);
+    c.backward(ya, dyc, &dxb, sc);
+    dxa.setZero();
+    a.backward(x, dxb, &dxa, sa);
+    out.assign(yb.data(), yb.data() + yb.size());
+    out.insert(out.end(), yc.data(), yc.data() + yc.size());
+    out.insert(out.end(), dxa.data(), dxa.data() + dxa.size());
+    for (auto* conv : {&a, &b, &c})
+      out.insert(out.end(), conv->weight.grad.data(), conv->weight.grad.data() + conv->weight.grad.size());
+  };
+  nn::ConvScratch<double> s1, s2, s3, shared;
+  std::vector<double> own, one;
+  run(s1, s2, s3, own);
+  for (auto* conv : {&a, &b, &c}) nn::zero_grad<double>(*conv);
+  run(shared, shared, shared, one);
+  CHECK(own == one);
+  // Sized to the largest need: c's columns, 4·7·7 × 5·6.
+  CHECK(shared.capacity() == std::max({s1.capacity(), s2.capacity(), s3.capacity()}));
+  CHECK(shared.capacity() == 4 * 7 * 7 * 5 * 6);
+  nn::ConvScratch<double> copy = shared;  // scratch is not state: a copy starts empty
+  CHECK(copy.capacity() == 0);
+}
+
 TEST_CASE("BasicBlock gradients, with and without the 1x1/2 downsample", "[nn][resnet]") {
   Rng rng(23);
   for (Index stride : {1, 2}) {

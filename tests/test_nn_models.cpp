@@ -206,6 +206,215 @@ TEST_CASE("tiny DepthNet end to end: input and parameter gradients, two scales",
   }
 }
 
+TEST_CASE("DepthNet at a size that is not a multiple of 32: gradients (40x24)", "[nn][depthnet]") {
+  // 24x40 halves (rounding up) to 12x20, 6x10, 3x5, 2x3 and 1x2: every decoder upsampling is to
+  // a skip that is not twice its input (1x2 → 2x3, 2x3 → 3x5, …), and upconv(4,0) pads a
+  // one-row f4 (the replicate rule of reflection at size 1).
+  single_thread();
+  nn::DepthNet<double> net(0.125, 2);
+  init_params(net, 21);
+  net.set_training(true);
+  Tensor4<double> x(2, 3, 24, 40), dx;
+  Rng rng(22);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = rng.uniform(-2, 2);
+  nn::DepthNetCache<double> cache;
+  net.forward(x, cache);
+  REQUIRE(shape_of(cache.enc.feature(4)) == std::vector<int64_t>{2, 64, 1, 2});
+  REQUIRE(shape_of(cache.enc.feature(3)) == std::vector<int64_t>{2, 32, 2, 3});
+  REQUIRE(shape_of(cache.output(0)) == std::vector<int64_t>{2, 2, 24, 40});
+  REQUIRE(shape_of(cache.output(1)) == std::vector<int64_t>{2, 2, 12, 20});
+  const int64_t m0 = cache.output(0).size(), m1 = cache.output(1).size();
+  Tensor4<double> d0(dims_of(cache.output(0))), d1(dims_of(cache.output(1)));
+  auto forward = [&](double* y) {
+    net.forward(x, cache);
+    std::copy(cache.output(0).data(), cache.output(0).data() + m0, y);
+    std::copy(cache.output(1).data(), cache.output(1).data() + m1, y + m0);
+  };
+  auto set_d = [&](const double* w) {
+    std::copy(w, w + m0, d0.data());
+    std::copy(w + m0, w + m0 + m1, d1.data());
+  };
+  GradCheckOptions o;
+  o.tolerance = 1e-3;  // as the 128x64 case above
+  o.max_elements = 30;
+  auto check_input = [&](double scale) {
+    return check_vjp("depthnet 40x24 dx", x.data(), x.size(), m0 + m1, forward,
+                     [&](const double* w, double* g) {
+                       set_d(w);
+                       resize_zero(dx, dims_of(x));
+                       net.backward(x, {&d0, &d1, nullptr, nullptr}, &dx, cache);
+                       for (Index i = 0; i < dx.size(); ++i) g[i] = scale * dx.data()[i];
+                     }, o);
+  };
+  {
+    const auto r = check_input(1.0);
+    INFO(r.str());
+    if (std::getenv("COPROU_VERBOSE")) std::printf("%s\n", r.str().c_str());
+    CHECK(r.ok);
+    CHECK_FALSE(check_input(1.02).ok);  // the check sees a gradient 2 % off
+  }
+  o.max_elements = 3;
+  for (auto& p : trainable(net)) {
+    const auto r = check_vjp("depthnet 40x24 d" + p.name, p.value, p.size, m0 + m1, forward,
+                             [&](const double* w, double* g) {
+                               set_d(w);
+                               nn::zero_grad<double>(net);
+                               net.backward(x, {&d0, &d1, nullptr, nullptr}, nullptr, cache);
+                               std::copy(p.grad, p.grad + p.size, g);
+                             }, o);
+    INFO(r.str());
+    if (std::getenv("COPROU_VERBOSE")) std::printf("%s\n", r.str().c_str());
+    CHECK(r.ok);
+  }
+}
+
+TEST_CASE("DepthNet at multiples of 32: the fixed x2 decoder's outputs, bit for bit", "[nn][depthnet]") {
+  // The released decoder: nearest ×2 (upsample_nearest_forward), written out here from the
+  // network's own layers and compared with DepthNet::forward for float and double.
+  auto run = [](auto zero, Index H, Index W) {
+    using T = decltype(zero);
+    nn::DepthNet<T> net(0.25, 4);
+    init_params<nn::DepthNet<T>, T>(net, 23);
+    net.set_training(true);
+    Tensor4<T> x(2, 3, H, W);
+    Rng rng(24);
+    for (Index i = 0; i < x.size(); ++i) x.data()[i] = T(rng.uniform(-2, 2));
+    nn::DepthNetCache<T> c;
+    net.forward(x, c);
+
+    nn::ResNetEncoderCache<T> enc;
+    net.encoder.forward(x, enc);
+    nn::ConvScratch<T> cols;
+    Tensor4<T> in = enc.feature(4), u, up, cat, xi, out;
+    bool same = true;
+    for (int i = 4; i >= 0; --i) {
+      net.upconv[i][0].forward(in, u, cols);
+      nn::elu_inplace(u);
+      nn::upsample_nearest_forward(u, up, 2);
+      if (i > 0) nn::concat_channels_forward(up, enc.feature(i - 1), cat);
+      net.upconv[i][1].forward(i > 0 ? cat : up, xi, cols);
+      nn::elu_inplace(xi);
+      if (i < 4) {
+        net.dispconv[i].forward(xi, out, cols);
+        nn::sigmoid_inplace(out);
+        REQUIRE(shape_of(out) == shape_of(c.output(i)));
+        for (Index k = 0; k < out.size(); ++k) same = same && out.data()[k] == c.output(i).data()[k];
+      }
+      in = xi;
+    }
+    return same;
+  };
+  CHECK(run(0.0f, 64, 128));
+  CHECK(run(0.0, 64, 96));
+}
+
+TEST_CASE("PoseNet and DepthNet run at 104x32 and 208x64 (full width)", "[nn][posenet][depthnet]") {
+  nn::PoseNet<float> pose;
+  nn::DepthNet<float> depth;
+  init_params<nn::PoseNet<float>, float>(pose, 25);
+  init_params<nn::DepthNet<float>, float>(depth, 26);
+  pose.set_training(true);
+  depth.set_training(true);
+  auto finite = [](const float* p, Index n) {
+    for (Index i = 0; i < n; ++i)
+      if (!std::isfinite(p[i])) return false;
+    return true;
+  };
+  for (const auto& hw : {std::array<Index, 2>{32, 104}, std::array<Index, 2>{64, 208}}) {
+    const Index H = hw[0], W = hw[1];
+    INFO(W << "x" << H);
+    Rng rng(27);
+    Tensor4<float> pair(2, 6, H, W), img(2, 3, H, W), dpair, dimg;
+    for (Index i = 0; i < pair.size(); ++i) pair.data()[i] = float(rng.uniform(-2, 2));
+    for (Index i = 0; i < img.size(); ++i) img.data()[i] = float(rng.uniform(-2, 2));
+
+    nn::PoseNetCache<float> pc;
+    const Tensor2<float>& p = pose.forward(pair, pc);
+    REQUIRE(shape_of(p) == std::vector<int64_t>{2, 6});
+    CHECK(pc.enc.feature(4).dimension(2) == (H + 31) / 32);
+    CHECK(pc.enc.feature(4).dimension(3) == (W + 31) / 32);
+    CHECK(finite(p.data(), p.size()));
+    Tensor2<float> dp(2, 6);
+    dp.setConstant(1.0f);
+    resize_zero(dpair, dims_of(pair));
+    nn::zero_grad<float>(pose);
+    pose.backward(pair, dp, &dpair, pc);
+    CHECK(finite(dpair.data(), dpair.size()));
+    double g = 0;
+    for (Index i = 0; i < dpair.size(); ++i) g += std::abs(dpair.data()[i]);
+    CHECK(g > 0);
+
+    nn::DepthNetCache<float> dc;
+    depth.forward(img, dc);
+    for (int s = 0; s < 4; ++s) {
+      const Index hs = s == 0 ? H : (H + (Index(1) << s) - 1) >> s, ws = s == 0 ? W : (W + (Index(1) << s) - 1) >> s;
+      CHECK(shape_of(dc.output(s)) == std::vector<int64_t>{2, 2, hs, ws});
+      CHECK(finite(dc.output(s).data(), dc.output(s).size()));
+    }
+    Tensor4<float> d0 = dc.output(0);
+    d0.setConstant(0.25f);
+    resize_zero(dimg, dims_of(img));
+    nn::zero_grad<float>(depth);
+    depth.backward(img, {&d0, nullptr, nullptr, nullptr}, &dimg, dc);
+    CHECK(finite(dimg.data(), dimg.size()));
+    g = 0;
+    for (Index i = 0; i < dimg.size(); ++i) g += std::abs(dimg.data()[i]);
+    CHECK(g > 0);
+  }
+}
+
+TEST_CASE("DepthNet calls with separate caches share the network's scratch safely", "[nn][depthnet]") {
+  // Three frames, as in a training step: all forwards, then the backwards in another order; the
+  // parameter and input gradients are those of the calls run one by one.
+  single_thread();
+  nn::DepthNet<double> net(1.0 / 16, 2);
+  init_params(net, 28);
+  net.set_training(true);
+  std::array<Tensor4<double>, 3> x, dx_alone, dx_together;
+  std::array<nn::DepthNetCache<double>, 3> c;
+  Rng rng(29);
+  for (auto& t : x) {
+    t.resize(2, 3, 40, 72);
+    for (Index i = 0; i < t.size(); ++i) t.data()[i] = rng.uniform(-1, 1);
+  }
+  Tensor4<double> d0(2, 2, 40, 72), d1(2, 2, 20, 36);
+  for (Index i = 0; i < d0.size(); ++i) d0.data()[i] = rng.uniform(-1, 1);
+  for (Index i = 0; i < d1.size(); ++i) d1.data()[i] = rng.uniform(-1, 1);
+  auto grads = [&]() {
+    std::vector<double> g;
+    for (auto& p : trainable(net)) g.insert(g.end(), p.grad, p.grad + p.size);
+    return g;
+  };
+  std::vector<double> sum;
+  for (int k = 0; k < 3; ++k) {
+    nn::zero_grad<double>(net);
+    net.forward(x[k], c[k]);
+    resize_zero(dx_alone[k], dims_of(x[k]));
+    net.backward(x[k], {&d0, &d1, nullptr, nullptr}, &dx_alone[k], c[k]);
+    const auto g = grads();
+    if (sum.empty()) sum.assign(g.size(), 0.0);
+    for (size_t i = 0; i < g.size(); ++i) sum[i] += g[i];
+  }
+  nn::zero_grad<double>(net);
+  for (int k = 0; k < 3; ++k) net.forward(x[k], c[k]);
+  for (int k : {1, 2, 0}) {
+    resize_zero(dx_together[k], dims_of(x[k]));
+    net.backward(x[k], {&d0, &d1, nullptr, nullptr}, &dx_together[k], c[k]);
+  }
+  const auto g = grads();
+  double worst = 0, worst_dx = 0, scale = 0;
+  for (size_t i = 0; i < g.size(); ++i) {
+    worst = std::max(worst, std::abs(g[i] - sum[i]));
+    scale = std::max(scale, std::abs(sum[i]));
+  }
+  for (int k = 0; k < 3; ++k)
+    for (Index i = 0; i < x[k].size(); ++i)
+      worst_dx = std::max(worst_dx, std::abs(dx_together[k].data()[i] - dx_alone[k].data()[i]));
+  CHECK(scale > 0);
+  CHECK(worst <= 1e-12 * scale);
+  CHECK(worst_dx == 0.0);  // each call's input gradient depends on its own cache only
+}
+
 TEST_CASE("depth from the sigmoid output: D = 1/(10 s + 0.01)", "[nn][depthnet]") {
   Tensor4<double> out(1, 2, 2, 3), depth, sigma, d_out;
   Rng rng(8);

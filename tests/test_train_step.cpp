@@ -130,7 +130,7 @@ void run_parity(const Tolerances& tol) {
   const LossValues v = step.run(fx.model, in);
 
   // In float32, find the sampling positions that fell into another bilinear cell than in float64.
-  double grad_tol = tol.grad;
+  double grad_tol = tol.grad, upd_big_tol = tol.upd_big;
   if (!std::is_same<T, double>::value) {
     StepFixture<double> ref;
     train::TrainStep<double> ref_step(cfg);
@@ -143,8 +143,10 @@ void run_parity(const Tolerances& tol) {
     const int crossings = count_cell_crossings(step.objective(), ref_step.objective(), rounding);
     CHECK(rounding);  // every crossing is a position within float32 resolution of a cell edge
     if (crossings > 0) {
-      // The README's measured effect of flipping one such pixel decision: up to 2.1e-2·max|g|.
-      grad_tol = 2.5e-2;
+      // The README's measured effect of flipping one pixel decision is up to 2.1e-2·max|g|; each
+      // crossing gets that allowance, and an update may then change sign (|Δθ| ≤ 2·lr).
+      grad_tol = tol.grad + 2.5e-2 * crossings;
+      upd_big_tol = 2 * 1e-4 + tol.upd_small_extra;
       WARN(crossings << " bilinear cell crossing(s) at float32 rounding distance: gradient tolerance "
                      << tol.grad << " → " << grad_tol << " (rounding, not a bug; see the comment above)");
     }
@@ -263,7 +265,7 @@ void run_parity(const Tolerances& tol) {
           std::abs(g.values[i]) >= tol.upd_tau * gmax ? big : small, d);
     }
     INFO(name << ": updated max abs " << big << " (|g| ≥ τ·max), " << small << " (others)");
-    CHECK(big <= tol.upd_big);
+    CHECK(big <= upd_big_tol);
     CHECK(small <= 2 * o.lr + tol.upd_small_extra);
   }
   for (const char* module : {"posenet/encoder.encoder.bn1", "posenet/encoder.encoder.layer4.1.bn2",

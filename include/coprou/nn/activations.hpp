@@ -41,7 +41,7 @@ void relu_inplace(Tensor<T, R>& x) {
 }
 template <typename T, int R>
 void relu_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& dx) {
-  check_shape(dx, dims_of(y), "relu_backward: dx");
+  expect_shape(dx, dims_of(y), "relu_backward: dx");
   const T *o = y.data(), *g = dy.data();
   T* d = dx.data();
   detail::elementwise<T>(y.size(), [&](Index i) {
@@ -67,7 +67,7 @@ void elu_forward(const Tensor<T, R>& x, Tensor<T, R>& y) {
 }
 template <typename T, int R>
 void elu_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& dx) {
-  check_shape(dx, dims_of(y), "elu_backward: dx");
+  expect_shape(dx, dims_of(y), "elu_backward: dx");
   const T *o = y.data(), *g = dy.data();
   T* d = dx.data();
   detail::elementwise<T>(y.size(), [&](Index i) { d[i] += o[i] > T(0) ? g[i] : g[i] * (o[i] + T(1)); });
@@ -103,7 +103,7 @@ void sigmoid_forward(const Tensor<T, R>& x, Tensor<T, R>& y) {
 }
 template <typename T, int R>
 void sigmoid_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& dx) {
-  check_shape(dx, dims_of(y), "sigmoid_backward: dx");
+  expect_shape(dx, dims_of(y), "sigmoid_backward: dx");
   const T *o = y.data(), *g = dy.data();
   T* d = dx.data();
   detail::elementwise<T>(y.size(), [&](Index i) { d[i] += g[i] * o[i] * (T(1) - o[i]); });

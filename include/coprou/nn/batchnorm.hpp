@@ -7,6 +7,9 @@
 // m = 0.1, ε = 1e-5 (PyTorch's defaults). Backward in training goes through μ and σ²:
 //   dx = γ/(N·sqrt(σ²+ε)) · (N·dy − Σdy − x̂·Σ(dy·x̂)),   dγ += Σ dy·x̂,   dβ += Σ dy
 // and in evaluation the statistics are constants: dx = a·dy.
+// The cache keeps only the per-channel μ and 1/sqrt(σ² + ε) of the call: backward recomputes
+// x̂ = (x − μ)·inv_std from the input x it is given (the caller keeps x: it is the output of
+// the conv before), exactly as forward computed it, so no [B,C,H,W] tensor is stored twice.
 #pragma once
 
 #include <cmath>
@@ -20,11 +23,13 @@
 namespace coprou {
 namespace nn {
 
-/// One BatchNorm2d call: x̂ and the per-channel 1/sqrt(var + ε) (batch or running).
+/// One BatchNorm2d call: the per-channel mean and 1/sqrt(var + ε) it normalised with (batch
+/// statistics in training, running ones in evaluation).
 template <typename T>
 struct BatchNormCache {
-  Tensor4<T> xhat;     // [B,C,H,W]
+  Tensor1<T> mean;     // [C]
   Tensor1<T> inv_std;  // [C]
+  Shape<4> input_dims{};
   bool training = false;
 };
 
@@ -62,8 +67,9 @@ class BatchNorm2d {
     const Index B = x.dimension(0), C = x.dimension(1), HW = x.dimension(2) * x.dimension(3);
     check(C == channels, "BatchNorm2d: input has ", C, " channels, expected ", channels);
     ensure_shape(y, dims_of(x));
-    ensure_shape(cache.xhat, dims_of(x));
+    ensure_shape(cache.mean, {C});
     ensure_shape(cache.inv_std, {C});
+    cache.input_dims = dims_of(x);
     cache.training = training;
     const Index N = B * HW;
     if (training) check(N > 1, "BatchNorm2d: training needs more than one value per channel");
@@ -91,54 +97,52 @@ class BatchNorm2d {
         mean = running_mean(c);
         inv = T(1) / std::sqrt(running_var(c) + T(eps));
       }
+      cache.mean(c) = mean;
       cache.inv_std(c) = inv;
       const T a = weight.value(c) * inv, shift = bias.value(c) - mean * a;
       for (Index b = 0; b < B; ++b) {
         const T* p = x.data() + (b * C + c) * HW;
-        T* xh = cache.xhat.data() + (b * C + c) * HW;
         T* q = y.data() + (b * C + c) * HW;
-        for (Index i = 0; i < HW; ++i) {
-          xh[i] = (p[i] - mean) * inv;
-          q[i] = p[i] * a + shift;
-        }
+        for (Index i = 0; i < HW; ++i) q[i] = p[i] * a + shift;
       }
     });
     if (training) ++num_batches_tracked;
   }
 
-  /// The common layer signature (x is not needed: x̂ is in the cache).
-  void backward(const Tensor4<T>& /*x*/, const Tensor4<T>& dy, Tensor4<T>* dx, const BatchNormCache<T>& cache) {
-    backward(dy, dx, cache);
-  }
-
-  // dy [B,C,H,W]; accumulates into γ/β gradients and (if dx) dx.
-  void backward(const Tensor4<T>& dy, Tensor4<T>* dx, const BatchNormCache<T>& cache) {
-    check_shape(dy, dims_of(cache.xhat), "BatchNorm2d backward: dy");
-    if (dx) check_shape(*dx, dims_of(cache.xhat), "BatchNorm2d backward: dx");
+  // x: the forward's input, dy [B,C,H,W]; accumulates into γ/β gradients and (if dx) dx.
+  void backward(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, const BatchNormCache<T>& cache) {
+    expect_shape(x, cache.input_dims, "BatchNorm2d backward: x");
+    expect_shape(dy, cache.input_dims, "BatchNorm2d backward: dy");
+    if (dx) expect_shape(*dx, cache.input_dims, "BatchNorm2d backward: dx");
     const Index B = dy.dimension(0), C = dy.dimension(1), HW = dy.dimension(2) * dy.dimension(3);
     const Index N = B * HW;
     parallel_items(C, dy.size(), [&](int64_t c) {
+      const T mean = cache.mean(c), inv = cache.inv_std(c);
       double sum_dy = 0, sum_dy_xhat = 0;
       for (Index b = 0; b < B; ++b) {
         const T* g = dy.data() + (b * C + c) * HW;
-        const T* xh = cache.xhat.data() + (b * C + c) * HW;
+        const T* p = x.data() + (b * C + c) * HW;
         for (Index i = 0; i < HW; ++i) {
+          const T xh = (p[i] - mean) * inv;  // x̂ exactly as forward computed it
           sum_dy += g[i];
-          sum_dy_xhat += g[i] * xh[i];
+          sum_dy_xhat += g[i] * xh;
         }
       }
       weight.grad(c) += T(sum_dy_xhat);
       bias.grad(c) += T(sum_dy);
       if (!dx) return;
-      const T gamma = weight.value(c), inv = cache.inv_std(c);
+      const T gamma = weight.value(c);
       if (cache.training) {
         const T scale = gamma * inv / T(N);
         const T mdy = T(sum_dy), mdyx = T(sum_dy_xhat);
         for (Index b = 0; b < B; ++b) {
           const T* g = dy.data() + (b * C + c) * HW;
-          const T* xh = cache.xhat.data() + (b * C + c) * HW;
+          const T* p = x.data() + (b * C + c) * HW;
           T* d = dx->data() + (b * C + c) * HW;
-          for (Index i = 0; i < HW; ++i) d[i] += scale * (T(N) * g[i] - mdy - xh[i] * mdyx);
+          for (Index i = 0; i < HW; ++i) {
+            const T xh = (p[i] - mean) * inv;
+            d[i] += scale * (T(N) * g[i] - mdy - xh * mdyx);
+          }
         }
       } else {
         const T a = gamma * inv;

@@ -3,6 +3,12 @@
 //             y_b = W · cols_b + bias     // W viewed as [Cout, Cin·k·k]
 //   backward: dW += dy_b · cols_bᵀ,  dbias += Σ_{Ho·Wo} dy_b,  dx_b += col2im(Wᵀ · dy_b)
 // Padding: zeros, or reflection (PyTorch's ReflectionPad2d: index −i ↦ i, n−1+i ↦ n−1−i).
+// Reflection along a dimension of size 1 is undefined in PyTorch (it raises); coprou defines it
+// as replication: every padded cell repeats the only cell (a 32-row DepthNet input gives a
+// 1-row layer4, which the decoder's reflection-padded 3×3 conv then reads).
+// Scratch: the im2col columns live in a ConvScratch owned by the network and shared by every
+// call of every conv in it (calls run one at a time); backward recomputes them from x, so a
+// Conv2d call keeps nothing for backward but its input, which the caller holds anyway.
 // Threads: im2col/col2im are split over input channels (static partition); the GEMM is Eigen's,
 // which uses OpenMP itself; its blocking may depend on the thread count, so float results can
 // differ in the last bits between thread counts (never between runs with the same count).
@@ -29,12 +35,35 @@ using MatMap = Eigen::Map<RowMatrix<T>>;
 template <typename T>
 using ConstMatMap = Eigen::Map<const RowMatrix<T>>;
 
-/// Scratch of one Conv2d call (one per call site, owned by the caller; resized once).
+/// The im2col buffer of a network: one [Cin·k·k, Ho·Wo] matrix of one batch item at a time,
+/// grown to the largest conv that used it and never shrunk (no allocation once every conv has
+/// run). Backward reuses it for Wᵀ·dy after dW is formed. Copying a ConvScratch copies nothing
+/// (scratch is not state): a copied network starts with an empty buffer.
 template <typename T>
-struct Conv2dCache {
-  RowMatrix<T> cols;   // [Cin·k·k, Ho·Wo] of one batch item
-  RowMatrix<T> dcols;  // same, for the input gradient
+class ConvScratch {
+ public:
+  ConvScratch() = default;
+  ConvScratch(const ConvScratch&) {}
+  ConvScratch& operator=(const ConvScratch&) { return *this; }
+
+  /// A rows×cols row-major view of the buffer (contents unspecified).
+  MatMap<T> matrix(Index rows, Index cols) {
+    if (rows * cols > buffer_.size()) {
+      buffer_.resize(0);  // free first: the peak is the new size, not old + new
+      buffer_.resize(rows * cols);
+    }
+    return MatMap<T>(buffer_.data(), rows, cols);
+  }
+  /// Scalars held (the largest rows·cols requested so far).
+  Index capacity() const { return buffer_.size(); }
+
+ private:
+  Eigen::Matrix<T, Eigen::Dynamic, 1> buffer_;
 };
+
+/// The former name of a Conv2d call's "cache": it only ever held the im2col scratch.
+template <typename T>
+using Conv2dCache = ConvScratch<T>;
 
 template <typename T>
 class Conv2d {
@@ -64,13 +93,13 @@ class Conv2d {
   bool is_pointwise() const { return kernel == 1 && stride == 1 && padding == 0; }
 
   // x [B,Cin,H,W] → y [B,Cout,Ho,Wo]
-  void forward(const Tensor4<T>& x, Tensor4<T>& y, Conv2dCache<T>& cache) const {
+  void forward(const Tensor4<T>& x, Tensor4<T>& y, ConvScratch<T>& scratch) const {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3);
     check(x.dimension(1) == in_channels, "Conv2d: input has ", x.dimension(1), " channels, expected ",
           in_channels);
     check(H + 2 * padding >= kernel && W + 2 * padding >= kernel, "Conv2d: input ", H, "x", W,
           " is smaller than the kernel");
-    check(pad_mode == Padding::zeros || (padding < H && padding < W),
+    check(pad_mode == Padding::zeros || ((padding < H || H == 1) && (padding < W || W == 1)),
           "Conv2d: reflection padding ", padding, " needs an input larger than ", H, "x", W);
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
     ensure_shape(y, {B, out_channels, Ho, Wo});
@@ -80,8 +109,9 @@ class Conv2d {
       if (is_pointwise()) {
         Y.noalias() = Wm * ConstMatMap<T>(x.data() + b * in_channels * P, in_channels, P);
       } else {
-        im2col(x, b, cache.cols);
-        Y.noalias() = Wm * cache.cols;
+        MatMap<T> cols = scratch.matrix(K, P);
+        im2col(x, b, cols.data());
+        Y.noalias() = Wm * cols;
       }
       if (has_bias)
         for (Index o = 0; o < out_channels; ++o) Y.row(o).array() += bias.value(o);
@@ -89,11 +119,11 @@ class Conv2d {
   }
 
   // dy [B,Cout,Ho,Wo]; accumulates into weight.grad, bias.grad and (if dx) dx [B,Cin,H,W].
-  void backward(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, Conv2dCache<T>& cache) {
+  void backward(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, ConvScratch<T>& scratch) {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3);
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
-    check_shape(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
-    if (dx) check_shape(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
+    expect_shape(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
+    if (dx) expect_shape(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     MatMap<T> dWm(weight.grad.data(), out_channels, K);
     for (Index b = 0; b < B; ++b) {
@@ -107,12 +137,12 @@ class Conv2d {
         if (dx) MatMap<T>(dx->data() + b * in_channels * P, in_channels, P).noalias() += Wm.transpose() * dY;
         continue;
       }
-      im2col(x, b, cache.cols);
-      dWm.noalias() += dY * cache.cols.transpose();
+      MatMap<T> cols = scratch.matrix(K, P);
+      im2col(x, b, cols.data());
+      dWm.noalias() += dY * cols.transpose();
       if (dx) {
-        cache.dcols.resize(K, P);
-        cache.dcols.noalias() = Wm.transpose() * dY;
-        col2im_add(cache.dcols, b, *dx);
+        cols.noalias() = Wm.transpose() * dY;  // the columns are spent: reuse them for dcols
+        col2im_add(cols.data(), b, *dx);
       }
     }
   }
@@ -122,6 +152,7 @@ class Conv2d {
   Index source_index(Index i, Index n) const {
     if (i >= 0 && i < n) return i;
     if (pad_mode == Padding::zeros) return -1;
+    if (n == 1) return 0;                 // size 1: replicate (PyTorch leaves it undefined)
     return i < 0 ? -i : 2 * (n - 1) - i;  // reflection without repeating the edge
   }
 
@@ -136,15 +167,14 @@ class Conv2d {
   }
 
   // cols[(c·k + ki)·k + kj, oy·Wo + ox] = x[b, c, oy·s − p + ki, ox·s − p + kj]
-  void im2col(const Tensor4<T>& x, Index b, RowMatrix<T>& cols) const {
+  void im2col(const Tensor4<T>& x, Index b, T* cols) const {
     const Index H = x.dimension(2), W = x.dimension(3), Ho = out_size(H), Wo = out_size(W);
     const Index k = kernel;
-    cols.resize(in_channels * k * k, Ho * Wo);
-    parallel_items(in_channels, cols.size(), [&](int64_t c) {
+    parallel_items(in_channels, in_channels * k * k * Ho * Wo, [&](int64_t c) {
       const T* plane = x.data() + (b * in_channels + c) * H * W;
       for (Index ki = 0; ki < k; ++ki)
         for (Index kj = 0; kj < k; ++kj) {
-          T* row = cols.data() + ((c * k + ki) * k + kj) * Ho * Wo;
+          T* row = cols + ((c * k + ki) * k + kj) * Ho * Wo;
           for (Index oy = 0; oy < Ho; ++oy) {
             const Index iy = source_index(oy * stride - padding + ki, H);
             T* out = row + oy * Wo;
@@ -173,14 +203,15 @@ class Conv2d {
   }
 
   // The adjoint of im2col: every column entry adds into the input cell it was copied from.
-  void col2im_add(const RowMatrix<T>& dcols, Index b, Tensor4<T>& dx) const {
+  void col2im_add(const T* dcols, Index b, Tensor4<T>& dx) const {
     const Index H = dx.dimension(2), W = dx.dimension(3), Ho = out_size(H), Wo = out_size(W);
     const Index k = kernel;
-    parallel_items(in_channels, dcols.size(), [&](int64_t c) {  // each channel writes only its own plane
+    // each channel writes only its own plane
+    parallel_items(in_channels, in_channels * k * k * Ho * Wo, [&](int64_t c) {
       T* plane = dx.data() + (b * in_channels + c) * H * W;
       for (Index ki = 0; ki < k; ++ki)
         for (Index kj = 0; kj < k; ++kj) {
-          const T* row = dcols.data() + ((c * k + ki) * k + kj) * Ho * Wo;
+          const T* row = dcols + ((c * k + ki) * k + kj) * Ho * Wo;
           for (Index oy = 0; oy < Ho; ++oy) {
             const Index iy = source_index(oy * stride - padding + ki, H);
             if (iy < 0) continue;

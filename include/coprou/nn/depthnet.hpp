@@ -2,14 +2,25 @@
 // Monodepth2's decoder — with a two-channel output (disparity sigmoid s and uncertainty Σ).
 //   x₅ = f4;  for i = 4 … 0:
 //     u = ELU(upconv(i,0)(x_{i+1}))                       // 3×3 reflection-padded conv + bias
-//     x_i = ELU(upconv(i,1)([nearest×2(u) ; f_{i−1}]))    // skip f_{i−1} only for i > 0
-//     out_i = sigmoid(dispconv(i)(x_i))                    // [B,2,H/2^i,W/2^i], i < num_scales
+//     x_i = ELU(upconv(i,1)([nearest(u) ; f_{i−1}]))      // skip f_{i−1} only for i > 0
+//     out_i = sigmoid(dispconv(i)(x_i))                    // [B,2,H_i,W_i], i < num_scales
 //   depth = 1/(10·s + 0.01) with s = out_0[:,0], Σ = out_0[:,1]            (SPEC §2)
+// Any input size: `nearest` upsamples u to the size of the skip f_{i−1} it is concatenated with
+// (to H×W for i = 0), as Monodepth2-style decoders do with F.interpolate(size=…): PyTorch's
+// nearest rule src = min(⌊dst·(in/out)⌋, in − 1) (nn/upsample.hpp). The encoder rounds every
+// halving up, so H_i = ⌈H/2^i⌉ (H_0 = H) and f_{i−1} is at ⌈H/2^i⌉ too; at multiples of 32 every
+// step is an exact ×2 and the results are those of the released fixed ×2 decoder, bit for bit.
+// Reflection padding at a spatial size of 1 (e.g. H = 32 gives a 1-row f4, or H ≤ 16 a 1-row f3)
+// is undefined in PyTorch; coprou replicates the only cell there (nn/conv.hpp).
 // Decoder channels 16, 32, 64, 128, 256 and encoder channels 64, 64, 128, 256, 512, all scaled
-// by the width multiplier. H and W must be multiples of 32.
+// by the width multiplier.
 // State-dict names (the released ModuleList order): upconv(i,j) is `decoder.decoder.<2(4−i)+j>`
 // (a ConvBlock: `.conv.conv.weight|bias`), dispconv(s) is `decoder.decoder.<10+s>`
 // (a Conv3x3: `.conv.weight|bias`); the encoder is `encoder.encoder.*`.
+// Memory: a cache holds what backward reads (nn/resnet.hpp for the encoder; per level u, the
+// input of upconv(i,1), x_i and out_i); the im2col columns, the upsampled u before its
+// concatenation and all gradient temporaries are one set per network, shared by every call, so
+// calls of one network run one at a time (a forward or backward never overlaps another's).
 #pragma once
 
 #include <array>
@@ -26,14 +37,25 @@ template <typename T>
 struct DepthNetCache {
   ResNetEncoderCache<T> enc;
   struct Level {
-    Conv2dCache<T> c0, c1, cd;
-    Tensor4<T> u, up, cat, x, out;  // ELU(upconv0), upsampled, concatenated, ELU(upconv1), sigmoid
-    Tensor4<T> d_x, d_t1, d_cat, d_up, d_t0, d_dout;
+    // ELU(upconv0); the input of upconv1 ([nearest(u) ; f_{i−1}], or nearest(u) alone at i = 0);
+    // ELU(upconv1); sigmoid(dispconv)
+    Tensor4<T> u, cat, x, out;
+  };
+  std::array<Level, 5> level;
+  /// Sigmoid outputs at scale i ([B,2,⌈H/2^i⌉,⌈W/2^i⌉]): channel 0 the disparity s, 1 the Σ.
+  const Tensor4<T>& output(int scale = 0) const { return level[scale].out; }
+};
+
+/// Scratch of the decoder, shared by the calls of one DepthNet.
+template <typename T>
+struct DepthNetWorkspace {
+  struct Level {
+    NearestCache nearest;               // source indices of nearest(u)
+    Tensor4<T> up;                      // forward: nearest(u) before the concatenation (i > 0)
+    Tensor4<T> d_x, d_cat, d_up, d_u, d_dout;  // backward
   };
   std::array<Level, 5> level;
   std::array<Tensor4<T>, 5> d_feat;
-  /// Sigmoid outputs at scale i ([B,2,H/2^i,W/2^i]): channel 0 the disparity s, 1 the Σ.
-  const Tensor4<T>& output(int scale = 0) const { return level[scale].out; }
 };
 
 template <typename T>
@@ -70,27 +92,27 @@ class DepthNet {
   }
   void set_training(bool on) { encoder.set_training(on); }
 
-  // x [B,3,H,W] (normalised image) → c.output(s) for s < num_scales
+  // x [B,3,H,W] (normalised image, any H, W ≥ 1) → c.output(s) for s < num_scales
   void forward(const Tensor4<T>& x, DepthNetCache<T>& c) {
     check(x.dimension(1) == 3, "DepthNet: input has ", x.dimension(1), " channels, expected 3");
-    check(x.dimension(2) % 32 == 0 && x.dimension(3) % 32 == 0, "DepthNet: input size ", x.dimension(3), "x",
-          x.dimension(2), " is not a multiple of 32");
-    encoder.forward(x, c.enc);
+    encoder.forward(x, c.enc, cols_);
     for (int i = 4; i >= 0; --i) {
       auto& L = c.level[i];
+      auto& S = work_.level[i];
       const Tensor4<T>& in = i == 4 ? c.enc.feature(4) : c.level[i + 1].x;
-      upconv[i][0].forward(in, L.u, L.c0);
+      upconv[i][0].forward(in, L.u, cols_);
       elu_inplace(L.u);
-      upsample_nearest_forward(L.u, L.up, 2);
-      const Tensor4<T>* cat = &L.up;
       if (i > 0) {
-        concat_channels_forward(L.up, c.enc.feature(i - 1), L.cat);
-        cat = &L.cat;
+        const Tensor4<T>& skip = c.enc.feature(i - 1);
+        upsample_nearest_to_forward(L.u, S.up, skip.dimension(2), skip.dimension(3), S.nearest);
+        concat_channels_forward(S.up, skip, L.cat);
+      } else {
+        upsample_nearest_to_forward(L.u, L.cat, x.dimension(2), x.dimension(3), S.nearest);
       }
-      upconv[i][1].forward(*cat, L.x, L.c1);
+      upconv[i][1].forward(L.cat, L.x, cols_);
       elu_inplace(L.x);
       if (i < num_scales) {
-        dispconv[i].forward(L.x, L.out, L.cd);
+        dispconv[i].forward(L.x, L.out, cols_);
         sigmoid_inplace(L.out);
       }
     }
@@ -100,36 +122,41 @@ class DepthNet {
   /// given) dx.
   void backward(const Tensor4<T>& x, const std::array<const Tensor4<T>*, 4>& d_out, Tensor4<T>* dx,
                 DepthNetCache<T>& c) {
-    for (int i = 0; i < 5; ++i) resize_zero(c.d_feat[i], dims_of(c.enc.feature(i)));
-    for (int i = 0; i < 5; ++i) resize_zero(c.level[i].d_x, dims_of(c.level[i].x));
+    auto& w = work_;
+    for (int i = 0; i < 5; ++i) resize_zero(w.d_feat[i], dims_of(c.enc.feature(i)));
+    for (int i = 0; i < 5; ++i) resize_zero(w.level[i].d_x, dims_of(c.level[i].x));
     for (int i = 0; i <= 4; ++i) {  // level 0 ran last, so its gradient is complete first
       auto& L = c.level[i];
+      auto& S = w.level[i];
       if (i < num_scales && d_out[i]) {
-        check_shape(*d_out[i], dims_of(L.out), "DepthNet backward: d_out");
-        resize_zero(L.d_dout, dims_of(L.out));
-        sigmoid_backward(L.out, *d_out[i], L.d_dout);
-        dispconv[i].backward(L.x, L.d_dout, &L.d_x, L.cd);
+        expect_shape(*d_out[i], dims_of(L.out), "DepthNet backward: d_out");
+        resize_zero(S.d_dout, dims_of(L.out));
+        sigmoid_backward(L.out, *d_out[i], S.d_dout);
+        dispconv[i].backward(L.x, S.d_dout, &S.d_x, cols_);
       }
-      resize_zero(L.d_t1, dims_of(L.x));
-      elu_backward(L.x, L.d_x, L.d_t1);
-      const Tensor4<T>& cat = i > 0 ? L.cat : L.up;
-      resize_zero(L.d_up, dims_of(L.up));
+      elu_mask_inplace(L.x, S.d_x);  // d_x is complete: d(upconv1 output) in place
+      const Index Cu = L.u.dimension(1);
+      resize_zero(S.d_up, {L.cat.dimension(0), Cu, L.cat.dimension(2), L.cat.dimension(3)});
       if (i > 0) {
-        resize_zero(L.d_cat, dims_of(L.cat));
-        upconv[i][1].backward(cat, L.d_t1, &L.d_cat, L.c1);
-        concat_channels_backward(L.d_cat, &L.d_up, &c.d_feat[i - 1], L.up.dimension(1));
+        resize_zero(S.d_cat, dims_of(L.cat));
+        upconv[i][1].backward(L.cat, S.d_x, &S.d_cat, cols_);
+        concat_channels_backward(S.d_cat, &S.d_up, &w.d_feat[i - 1], Cu);
       } else {
-        upconv[i][1].backward(cat, L.d_t1, &L.d_up, L.c1);
+        upconv[i][1].backward(L.cat, S.d_x, &S.d_up, cols_);
       }
-      resize_zero(L.d_t0, dims_of(L.u));
-      upsample_nearest_backward(L.d_up, L.d_t0, 2);
-      elu_mask_inplace(L.u, L.d_t0);
+      resize_zero(S.d_u, dims_of(L.u));
+      upsample_nearest_to_backward(S.d_up, S.d_u, S.nearest);
+      elu_mask_inplace(L.u, S.d_u);
       const Tensor4<T>& in = i == 4 ? c.enc.feature(4) : c.level[i + 1].x;
-      Tensor4<T>& d_in = i == 4 ? c.d_feat[4] : c.level[i + 1].d_x;
-      upconv[i][0].backward(in, L.d_t0, &d_in, L.c0);
+      Tensor4<T>& d_in = i == 4 ? w.d_feat[4] : w.level[i + 1].d_x;
+      upconv[i][0].backward(in, S.d_u, &d_in, cols_);
     }
-    encoder.backward(x, {&c.d_feat[0], &c.d_feat[1], &c.d_feat[2], &c.d_feat[3], &c.d_feat[4]}, dx, c.enc);
+    encoder.backward(x, {&w.d_feat[0], &w.d_feat[1], &w.d_feat[2], &w.d_feat[3], &w.d_feat[4]}, dx, c.enc, cols_);
   }
+
+ private:
+  Scratch<DepthNetWorkspace<T>> work_;
+  ConvScratch<T> cols_;  // the im2col columns of every conv, encoder included
 };
 
 /// depth = 1/(10·s + 0.01), Σ = out[:,1]: out [B,2,H,W] → depth, sigma [B,1,H,W].

@@ -42,6 +42,14 @@ struct same_type {  // a non-deduced context, so R comes from the tensor alone
   using type = X;
 };
 
+/// check_shape (core/tensor.hpp) that builds its message only on a mismatch: no allocation on
+/// the hot path (a std::string built from the name on every call would be one).
+template <typename T, int Rank>
+void expect_shape(const Tensor<T, Rank>& t, const ShapeOf<Rank>& expected, const char* name) {
+  for (int i = 0; i < Rank; ++i)
+    if (expected[i] >= 0 && t.dimension(i) != expected[i]) check_shape(t, expected, name);
+}
+
 /// ensure_shape / resize_zero (core/tensor.hpp) with the shape given as a braced list:
 /// no allocation when the shape is unchanged.
 /// A trainable tensor and its gradient, same shape.
@@ -115,6 +123,16 @@ void parallel_items(int64_t n, int64_t work, Fn&& fn) {
   }
   parallel_for(n, std::forward<Fn>(fn));
 }
+
+/// Scratch a module owns and shares between its calls (calls run one at a time, and a call's
+/// backward never overlaps another call's): it is not state, so copying or assigning the module
+/// leaves the copy's scratch empty instead of duplicating its buffers.
+template <typename W>
+struct Scratch : W {
+  Scratch() = default;
+  Scratch(const Scratch&) : W() {}
+  Scratch& operator=(const Scratch&) { return *this; }
+};
 
 /// Scales a channel count by the width multiplier (at least 1 channel).
 inline Index scaled_channels(Index c, double width) {

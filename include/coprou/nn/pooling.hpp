@@ -66,8 +66,8 @@ struct MaxPool2d {
   // dy [B,C,Ho,Wo]; accumulates into dx [B,C,H,W].
   template <typename T>
   void backward(const Tensor4<T>& dy, Tensor4<T>& dx, const MaxPoolCache<T>& cache) const {
-    check_shape(dx, cache.input_dims, "MaxPool2d backward: dx");
-    check_shape(dy, dims_of(cache.argmax), "MaxPool2d backward: dy");
+    expect_shape(dx, cache.input_dims, "MaxPool2d backward: dx");
+    expect_shape(dy, dims_of(cache.argmax), "MaxPool2d backward: dy");
     const Index BC = dy.dimension(0) * dy.dimension(1), P = dy.dimension(2) * dy.dimension(3);
     const Index HW = cache.input_dims[2] * cache.input_dims[3];
     parallel_items(BC, dy.size(), [&](int64_t bc) {  // windows overlap only within one plane
@@ -96,7 +96,7 @@ void spatial_mean_forward(const Tensor4<T>& x, Tensor2<T>& y) {
 template <typename T>
 void spatial_mean_backward(const Tensor2<T>& dy, Tensor4<T>& dx) {
   const Index B = dx.dimension(0), C = dx.dimension(1), HW = dx.dimension(2) * dx.dimension(3);
-  check_shape(dy, {B, C}, "spatial_mean_backward: dy");
+  expect_shape(dy, {B, C}, "spatial_mean_backward: dy");
   for (Index bc = 0; bc < B * C; ++bc) {
     const T g = dy.data()[bc] / T(HW);
     T* d = dx.data() + bc * HW;

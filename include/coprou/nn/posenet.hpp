@@ -4,7 +4,10 @@
 //   posemap = net.3₁ₓ₁(p1)                                        // [B,6,h,w]
 //   pose = 0.01 · mean_{h,w}(posemap)                             // [B,6] = [tx ty tz rx ry rz]
 // Names: `encoder.encoder.*` (torchvision), `decoder.net.0..3.*`. The width multiplier scales
-// every channel count (1.0 = the released network).
+// every channel count (1.0 = the released network). Any input size (the encoder rounds each
+// halving up; the decoder's padding is zeros). Memory: a cache holds what backward reads (and
+// the posemap, for parity checks); im2col columns and gradient temporaries are one set per
+// network, shared by its calls, which therefore run one at a time.
 #pragma once
 
 #include <string>
@@ -17,9 +20,13 @@ namespace nn {
 template <typename T>
 struct PoseNetCache {
   ResNetEncoderCache<T> enc;
-  Conv2dCache<T> c0, c1, c2, c3;
-  Tensor4<T> squeeze, pose0, pose1, posemap;
-  Tensor2<T> pose;  // [B,6]
+  Tensor4<T> squeeze, pose0, pose1, posemap;  // ReLU outputs (backward reads them), net.3's output
+  Tensor2<T> pose;                            // [B,6]
+};
+
+/// Gradient scratch of the PoseNet, shared by its calls.
+template <typename T>
+struct PoseNetWorkspace {
   Tensor4<T> d_posemap, d_pose1, d_pose0, d_squeeze, d_layer4;
   Tensor2<T> d_mean;
 };
@@ -53,14 +60,14 @@ class PoseNet {
   // x [B,6,H,W] (frame t in channels 0-2, frame t+1 in 3-5) → c.pose [B,6]
   const Tensor2<T>& forward(const Tensor4<T>& x, PoseNetCache<T>& c) {
     check(x.dimension(1) == 6, "PoseNet: input has ", x.dimension(1), " channels, expected 6");
-    encoder.forward(x, c.enc);
-    squeeze.forward(c.enc.feature(4), c.squeeze, c.c0);
+    encoder.forward(x, c.enc, cols_);
+    squeeze.forward(c.enc.feature(4), c.squeeze, cols_);
     relu_inplace(c.squeeze);
-    pose0.forward(c.squeeze, c.pose0, c.c1);
+    pose0.forward(c.squeeze, c.pose0, cols_);
     relu_inplace(c.pose0);
-    pose1.forward(c.pose0, c.pose1, c.c2);
+    pose1.forward(c.pose0, c.pose1, cols_);
     relu_inplace(c.pose1);
-    pose2.forward(c.pose1, c.posemap, c.c3);
+    pose2.forward(c.pose1, c.posemap, cols_);
     spatial_mean_forward(c.posemap, c.pose);
     for (Index i = 0; i < c.pose.size(); ++i) c.pose.data()[i] *= T(kPoseScale);
     return c.pose;
@@ -68,24 +75,29 @@ class PoseNet {
 
   // d_pose [B,6]; accumulates into parameter gradients and (if given) dx [B,6,H,W].
   void backward(const Tensor4<T>& x, const Tensor2<T>& d_pose, Tensor4<T>* dx, PoseNetCache<T>& c) {
-    check_shape(d_pose, dims_of(c.pose), "PoseNet backward: d_pose");
-    ensure_shape(c.d_mean, dims_of(d_pose));
-    for (Index i = 0; i < d_pose.size(); ++i) c.d_mean.data()[i] = d_pose.data()[i] * T(kPoseScale);
-    resize_zero(c.d_posemap, dims_of(c.posemap));
-    spatial_mean_backward(c.d_mean, c.d_posemap);
-    resize_zero(c.d_pose1, dims_of(c.pose1));
-    pose2.backward(c.pose1, c.d_posemap, &c.d_pose1, c.c3);
-    relu_mask_inplace(c.pose1, c.d_pose1);
-    resize_zero(c.d_pose0, dims_of(c.pose0));
-    pose1.backward(c.pose0, c.d_pose1, &c.d_pose0, c.c2);
-    relu_mask_inplace(c.pose0, c.d_pose0);
-    resize_zero(c.d_squeeze, dims_of(c.squeeze));
-    pose0.backward(c.squeeze, c.d_pose0, &c.d_squeeze, c.c1);
-    relu_mask_inplace(c.squeeze, c.d_squeeze);
-    resize_zero(c.d_layer4, dims_of(c.enc.feature(4)));
-    squeeze.backward(c.enc.feature(4), c.d_squeeze, &c.d_layer4, c.c0);
-    encoder.backward(x, {nullptr, nullptr, nullptr, nullptr, &c.d_layer4}, dx, c.enc);
+    expect_shape(d_pose, dims_of(c.pose), "PoseNet backward: d_pose");
+    auto& w = work_;
+    ensure_shape(w.d_mean, dims_of(d_pose));
+    for (Index i = 0; i < d_pose.size(); ++i) w.d_mean.data()[i] = d_pose.data()[i] * T(kPoseScale);
+    resize_zero(w.d_posemap, dims_of(c.posemap));
+    spatial_mean_backward(w.d_mean, w.d_posemap);
+    resize_zero(w.d_pose1, dims_of(c.pose1));
+    pose2.backward(c.pose1, w.d_posemap, &w.d_pose1, cols_);
+    relu_mask_inplace(c.pose1, w.d_pose1);
+    resize_zero(w.d_pose0, dims_of(c.pose0));
+    pose1.backward(c.pose0, w.d_pose1, &w.d_pose0, cols_);
+    relu_mask_inplace(c.pose0, w.d_pose0);
+    resize_zero(w.d_squeeze, dims_of(c.squeeze));
+    pose0.backward(c.squeeze, w.d_pose0, &w.d_squeeze, cols_);
+    relu_mask_inplace(c.squeeze, w.d_squeeze);
+    resize_zero(w.d_layer4, dims_of(c.enc.feature(4)));
+    squeeze.backward(c.enc.feature(4), w.d_squeeze, &w.d_layer4, cols_);
+    encoder.backward(x, {nullptr, nullptr, nullptr, nullptr, &w.d_layer4}, dx, c.enc, cols_);
   }
+
+ private:
+  Scratch<PoseNetWorkspace<T>> work_;
+  ConvScratch<T> cols_;  // the im2col columns of every conv, encoder included
 };
 
 }  // namespace nn

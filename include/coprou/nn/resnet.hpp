@@ -5,6 +5,10 @@
 //   encoder:     stem = ReLU(bn1(conv1₇ₓ₇/2(x))), pool = maxpool₃ₓ₃/2(stem),
 //                layer1 … layer4 of two blocks each (C = 64, 128, 256, 512 × width)
 //   Features, as Monodepth2's ResnetEncoder returns them: [stem, layer1, layer2, layer3, layer4].
+// Memory: a call's cache holds only what backward reads (conv outputs before BatchNorm, ReLU
+// outputs, max-pool indices); im2col columns, the downsample branch and every gradient
+// temporary are scratch owned by the module and shared by all its calls, which therefore run
+// one at a time (a forward or backward of one call never overlaps another's).
 #pragma once
 
 #include <array>
@@ -20,13 +24,22 @@
 namespace coprou {
 namespace nn {
 
-/// Activations and scratch of one BasicBlock call.
+/// What backward reads of one BasicBlock call: the pre-BatchNorm conv outputs (BatchNorm
+/// recomputes x̂ from them), ReLU(bn1) and the block output. The input x is the caller's.
 template <typename T>
 struct BasicBlockCache {
-  Conv2dCache<T> c1, c2, cd;
   BatchNormCache<T> b1, b2, bd;
-  Tensor4<T> t1, a1, t2, u2, td, ud, out;  // conv1, ReLU(bn1), conv2, bn2, ds conv, ds bn, output
-  Tensor4<T> d_sum, d_t2, d_a1, d_t1, d_td;  // gradient scratch
+  Tensor4<T> t1, a1, t2, td, out;  // conv1, ReLU(bn1), conv2, downsample conv, output
+};
+
+/// Scratch of a BasicBlock, shared by its calls (and by the blocks of one stage in the encoder):
+/// every tensor has the block's output shape [B,C,Ho,Wo].
+template <typename T>
+struct BasicBlockWorkspace {
+  Tensor4<T> identity;  // forward: downsample.1(downsample.0(x))
+  Tensor4<T> d_sum;     // backward: d(u2 + identity) = d_out·[out > 0]
+  Tensor4<T> d_a1;      // backward: d ReLU(bn1)
+  Tensor4<T> d_pre;     // backward: d of a conv output before its BatchNorm (t2, then t1, then td)
 };
 
 template <typename T>
@@ -58,67 +71,83 @@ class BasicBlock {
   }
   void set_training(bool on) { bn1.training = bn2.training = down_bn.training = on; }
 
-  // x [B,Cin,H,W] → cache.out [B,C,H/s,W/s]
-  void forward(const Tensor4<T>& x, BasicBlockCache<T>& c) {
-    conv1.forward(x, c.t1, c.c1);
+  /// x [B,Cin,H,W] → cache.out [B,C,⌈H/s⌉,⌈W/s⌉], with the block's own scratch.
+  void forward(const Tensor4<T>& x, BasicBlockCache<T>& c) { forward(x, c, work_, cols_); }
+  void backward(const Tensor4<T>& x, const Tensor4<T>& d_out, Tensor4<T>* dx, BasicBlockCache<T>& c) {
+    backward(x, d_out, dx, c, work_, cols_);
+  }
+
+  /// The same with scratch owned by the caller (the encoder shares it between blocks).
+  void forward(const Tensor4<T>& x, BasicBlockCache<T>& c, BasicBlockWorkspace<T>& w, ConvScratch<T>& cols) {
+    conv1.forward(x, c.t1, cols);
     bn1.forward(c.t1, c.a1, c.b1);
     relu_inplace(c.a1);
-    conv2.forward(c.a1, c.t2, c.c2);
-    bn2.forward(c.t2, c.u2, c.b2);
-    ensure_shape(c.out, dims_of(c.u2));
+    conv2.forward(c.a1, c.t2, cols);
+    bn2.forward(c.t2, c.out, c.b2);  // u2, made the output below
     const T* id = x.data();
     if (has_downsample) {
-      down_conv.forward(x, c.td, c.cd);
-      down_bn.forward(c.td, c.ud, c.bd);
-      id = c.ud.data();
+      down_conv.forward(x, c.td, cols);
+      down_bn.forward(c.td, w.identity, c.bd);
+      id = w.identity.data();
     } else {
-      check(x.size() == c.u2.size(), "BasicBlock: identity shape mismatch");
+      check(x.size() == c.out.size(), "BasicBlock: identity shape mismatch");
     }
-    const T* u = c.u2.data();
     T* o = c.out.data();
     detail::elementwise<T>(c.out.size(), [&](Index i) {
-      const T s = u[i] + id[i];
+      const T s = o[i] + id[i];
       o[i] = s > T(0) ? s : T(0);
     });
   }
 
   // d_out [B,C,Ho,Wo]; accumulates into parameter gradients and (if given) dx [B,Cin,H,W].
-  void backward(const Tensor4<T>& x, const Tensor4<T>& d_out, Tensor4<T>* dx, BasicBlockCache<T>& c) {
-    ensure_shape(c.d_sum, dims_of(c.out));
+  void backward(const Tensor4<T>& x, const Tensor4<T>& d_out, Tensor4<T>* dx, BasicBlockCache<T>& c,
+                BasicBlockWorkspace<T>& w, ConvScratch<T>& cols) {
+    expect_shape(d_out, dims_of(c.out), "BasicBlock backward: d_out");
+    ensure_shape(w.d_sum, dims_of(c.out));
     const T *o = c.out.data(), *g = d_out.data();
-    T* ds = c.d_sum.data();
+    T* ds = w.d_sum.data();
     detail::elementwise<T>(c.out.size(), [&](Index i) { ds[i] = o[i] > T(0) ? g[i] : T(0); });
-    resize_zero(c.d_t2, dims_of(c.t2));
-    bn2.backward(c.d_sum, &c.d_t2, c.b2);
-    resize_zero(c.d_a1, dims_of(c.a1));
-    conv2.backward(c.a1, c.d_t2, &c.d_a1, c.c2);
-    relu_mask_inplace(c.a1, c.d_a1);
-    resize_zero(c.d_t1, dims_of(c.t1));
-    bn1.backward(c.d_a1, &c.d_t1, c.b1);
-    conv1.backward(x, c.d_t1, dx, c.c1);
+    resize_zero(w.d_pre, dims_of(c.t2));
+    bn2.backward(c.t2, w.d_sum, &w.d_pre, c.b2);
+    resize_zero(w.d_a1, dims_of(c.a1));
+    conv2.backward(c.a1, w.d_pre, &w.d_a1, cols);
+    relu_mask_inplace(c.a1, w.d_a1);
+    resize_zero(w.d_pre, dims_of(c.t1));
+    bn1.backward(c.t1, w.d_a1, &w.d_pre, c.b1);
+    conv1.backward(x, w.d_pre, dx, cols);
     if (has_downsample) {
-      resize_zero(c.d_td, dims_of(c.td));
-      down_bn.backward(c.d_sum, &c.d_td, c.bd);
-      down_conv.backward(x, c.d_td, dx, c.cd);
+      resize_zero(w.d_pre, dims_of(c.td));
+      down_bn.backward(c.td, w.d_sum, &w.d_pre, c.bd);
+      down_conv.backward(x, w.d_pre, dx, cols);
     } else if (dx) {
       T* d = dx->data();
       detail::elementwise<T>(dx->size(), [&](Index i) { d[i] += ds[i]; });
     }
   }
+
+ private:
+  Scratch<BasicBlockWorkspace<T>> work_;  // used only by the forms without a workspace argument
+  ConvScratch<T> cols_;
 };
 
-/// Activations and scratch of one encoder call.
+/// What backward reads of one encoder call: the stem's conv output (its BatchNorm input), the
+/// stem, the max-pool's argmax and output, and the blocks' caches.
 template <typename T>
 struct ResNetEncoderCache {
-  Conv2dCache<T> c1;
   BatchNormCache<T> b1;
   MaxPoolCache<T> pool_cache;
   Tensor4<T> conv1_out, stem, pool;
   std::array<BasicBlockCache<T>, 8> blocks;
-  std::array<Tensor4<T>, 8> d_block_out;  // gradient scratch: d(output of block i)
-  Tensor4<T> d_pool, d_stem, d_conv1;
   /// Features [stem, layer1, layer2, layer3, layer4].
   const Tensor4<T>& feature(int i) const { return i == 0 ? stem : blocks[2 * i - 1].out; }
+};
+
+/// Gradient scratch of the encoder, shared by its calls.
+template <typename T>
+struct ResNetEncoderWorkspace {
+  std::array<BasicBlockWorkspace<T>, 4> stage;  // one per stage: its two blocks have one shape
+  std::array<Tensor4<T>, 8> d_block_out;       // d(output of block i)
+  Tensor4<T> d_pool, d_stem, d_conv1;
 };
 
 template <typename T>
@@ -159,43 +188,57 @@ class ResNetEncoder {
     for (auto& b : blocks) b.set_training(on);
   }
 
-  // x [B,Cin,H,W] → features in the cache (stem [B,c0,H/2,W/2] … layer4 [B,8c0,H/32,W/32])
-  void forward(const Tensor4<T>& x, ResNetEncoderCache<T>& c) {
-    conv1.forward(x, c.conv1_out, c.c1);
+  // x [B,Cin,H,W] → features in the cache (stem [B,c0,⌈H/2⌉,⌈W/2⌉], layer1 at ⌈H/4⌉ … layer4
+  // [B,8c0,⌈H/32⌉,⌈W/32⌉]: each stride-2 step rounds up). `cols` is the network's im2col
+  // buffer; the two-argument forms use the encoder's own.
+  void forward(const Tensor4<T>& x, ResNetEncoderCache<T>& c) { forward(x, c, cols_); }
+  void forward(const Tensor4<T>& x, ResNetEncoderCache<T>& c, ConvScratch<T>& cols) {
+    conv1.forward(x, c.conv1_out, cols);
     bn1.forward(c.conv1_out, c.stem, c.b1);
     relu_inplace(c.stem);
     maxpool.forward(c.stem, c.pool, c.pool_cache);
-    for (int i = 0; i < 8; ++i) blocks[i].forward(i == 0 ? c.pool : c.blocks[i - 1].out, c.blocks[i]);
+    for (int i = 0; i < 8; ++i)
+      blocks[i].forward(i == 0 ? c.pool : c.blocks[i - 1].out, c.blocks[i], work_.stage[i / 2], cols);
   }
 
   /// d_features[i] is the gradient of feature i or null (no gradient there); accumulates into
   /// parameter gradients and (if given) dx.
   void backward(const Tensor4<T>& x, const std::array<const Tensor4<T>*, 5>& d_features, Tensor4<T>* dx,
                 ResNetEncoderCache<T>& c) {
+    backward(x, d_features, dx, c, cols_);
+  }
+  void backward(const Tensor4<T>& x, const std::array<const Tensor4<T>*, 5>& d_features, Tensor4<T>* dx,
+                ResNetEncoderCache<T>& c, ConvScratch<T>& cols) {
+    auto& w = work_;
     auto add_into = [](Tensor4<T>& dst, const Tensor4<T>* src) {
       if (!src) return;
-      check_shape(*src, dims_of(dst), "ResNetEncoder backward: feature gradient");
+      expect_shape(*src, dims_of(dst), "ResNetEncoder backward: feature gradient");
       T* d = dst.data();
       const T* s = src->data();
       detail::elementwise<T>(dst.size(), [&](Index i) { d[i] += s[i]; });
     };
-    resize_zero(c.d_block_out[7], dims_of(c.blocks[7].out));
-    add_into(c.d_block_out[7], d_features[4]);
+    resize_zero(w.d_block_out[7], dims_of(c.blocks[7].out));
+    add_into(w.d_block_out[7], d_features[4]);
     for (int i = 7; i >= 1; --i) {
-      resize_zero(c.d_block_out[i - 1], dims_of(c.blocks[i - 1].out));
-      if ((i - 1) % 2 == 1) add_into(c.d_block_out[i - 1], d_features[(i - 1) / 2 + 1]);
-      blocks[i].backward(c.blocks[i - 1].out, c.d_block_out[i], &c.d_block_out[i - 1], c.blocks[i]);
+      resize_zero(w.d_block_out[i - 1], dims_of(c.blocks[i - 1].out));
+      if ((i - 1) % 2 == 1) add_into(w.d_block_out[i - 1], d_features[(i - 1) / 2 + 1]);
+      blocks[i].backward(c.blocks[i - 1].out, w.d_block_out[i], &w.d_block_out[i - 1], c.blocks[i], w.stage[i / 2],
+                         cols);
     }
-    resize_zero(c.d_pool, dims_of(c.pool));
-    blocks[0].backward(c.pool, c.d_block_out[0], &c.d_pool, c.blocks[0]);
-    resize_zero(c.d_stem, dims_of(c.stem));
-    add_into(c.d_stem, d_features[0]);
-    maxpool.backward(c.d_pool, c.d_stem, c.pool_cache);
-    relu_mask_inplace(c.stem, c.d_stem);
-    resize_zero(c.d_conv1, dims_of(c.conv1_out));
-    bn1.backward(c.d_stem, &c.d_conv1, c.b1);
-    conv1.backward(x, c.d_conv1, dx, c.c1);
+    resize_zero(w.d_pool, dims_of(c.pool));
+    blocks[0].backward(c.pool, w.d_block_out[0], &w.d_pool, c.blocks[0], w.stage[0], cols);
+    resize_zero(w.d_stem, dims_of(c.stem));
+    add_into(w.d_stem, d_features[0]);
+    maxpool.backward(w.d_pool, w.d_stem, c.pool_cache);
+    relu_mask_inplace(c.stem, w.d_stem);
+    resize_zero(w.d_conv1, dims_of(c.conv1_out));
+    bn1.backward(c.conv1_out, w.d_stem, &w.d_conv1, c.b1);
+    conv1.backward(x, w.d_conv1, dx, cols);
   }
+
+ private:
+  Scratch<ResNetEncoderWorkspace<T>> work_;
+  ConvScratch<T> cols_;  // used only by the forms without a `cols` argument
 };
 
 }  // namespace nn

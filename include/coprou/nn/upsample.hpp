@@ -1,5 +1,9 @@
 // Upsampling and channel concatenation.
 //   nearest ×s:  y[b,c,i,j] = x[b,c,⌊i/s⌋,⌊j/s⌋]          dx[⌊i/s⌋,⌊j/s⌋] += dy[i,j]
+//   nearest to Ho×Wo (PyTorch's F.interpolate(size=…, mode='nearest')):
+//     src = min(⌊dst · s⌋, in − 1) with s = in/out and the product in float (PyTorch's rule;
+//     out = in gives src = dst, out = 2·in gives ⌊dst/2⌋, the same as nearest ×2);
+//     y[b,c,i,j] = x[b,c,src_y(i),src_x(j)],   dx[src_y(i),src_x(j)] += dy[i,j]
 //   bilinear to Ho×Wo (PyTorch's F.interpolate):
 //     align_corners = false: src = max(0, (dst + ½)·(in/out) − ½)
 //     align_corners = true:  src = dst·(in − 1)/(out − 1)
@@ -37,13 +41,90 @@ void upsample_nearest_forward(const Tensor4<T>& x, Tensor4<T>& y, Index scale = 
 template <typename T>
 void upsample_nearest_backward(const Tensor4<T>& dy, Tensor4<T>& dx, Index scale = 2) {
   const Index H = dx.dimension(2), W = dx.dimension(3), Ho = H * scale, Wo = W * scale;
-  check_shape(dy, {dx.dimension(0), dx.dimension(1), Ho, Wo}, "upsample_nearest_backward: dy");
+  expect_shape(dy, {dx.dimension(0), dx.dimension(1), Ho, Wo}, "upsample_nearest_backward: dy");
   parallel_items(dx.dimension(0) * dx.dimension(1), dy.size(), [&](int64_t bc) {
     const T* g = dy.data() + bc * Ho * Wo;
     T* d = dx.data() + bc * H * W;
     for (Index i = 0; i < Ho; ++i)
       for (Index j = 0; j < Wo; ++j) d[(i / scale) * W + j / scale] += g[i * Wo + j];
   });
+}
+
+namespace detail {
+/// PyTorch's nearest source index (aten/src/ATen/native/UpSample.h, nearest_idx, size given):
+/// the exact cases first, then floorf(dst · (float)in/out), clamped to in − 1.
+inline Index nearest_source(Index dst, Index in, Index out) {
+  if (out == in) return dst;
+  if (out == 2 * in) return dst >> 1;
+  const float scale = static_cast<float>(in) / static_cast<float>(out);
+  return std::min<Index>(static_cast<Index>(std::floor(static_cast<float>(dst) * scale)), in - 1);
+}
+inline void nearest_table(Index in, Index out, std::vector<Index>& table) {
+  table.resize(static_cast<size_t>(out));  // no allocation when the size is unchanged
+  for (Index d = 0; d < out; ++d) table[d] = nearest_source(d, in, out);
+}
+}  // namespace detail
+
+/// The source rows and columns of one nearest call site (recomputed only when the sizes change).
+struct NearestCache {
+  std::vector<Index> iy, ix;  // [Ho], [Wo]
+  Index H = -1, W = -1, Ho = -1, Wo = -1;
+  void update(Index h, Index w, Index ho, Index wo) {
+    if (h == H && w == W && ho == Ho && wo == Wo) return;
+    detail::nearest_table(h, ho, iy);
+    detail::nearest_table(w, wo, ix);
+    H = h, W = w, Ho = ho, Wo = wo;
+  }
+};
+
+// x [B,C,H,W] → y [B,C,Ho,Wo]
+template <typename T>
+void upsample_nearest_to_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Index Wo, NearestCache& cache) {
+  const Index B = x.dimension(0), C = x.dimension(1), H = x.dimension(2), W = x.dimension(3);
+  check(Ho > 0 && Wo > 0, "upsample_nearest_to: empty output size");
+  ensure_shape(y, {B, C, Ho, Wo});
+  cache.update(H, W, Ho, Wo);
+  const Index* iy = cache.iy.data();
+  const Index* ix = cache.ix.data();
+  parallel_items(B * C, y.size(), [&](int64_t bc) {
+    const T* p = x.data() + bc * H * W;
+    T* q = y.data() + bc * Ho * Wo;
+    for (Index i = 0; i < Ho; ++i) {
+      const T* row = p + iy[i] * W;
+      for (Index j = 0; j < Wo; ++j) q[i * Wo + j] = row[ix[j]];
+    }
+  });
+}
+
+/// dy [B,C,Ho,Wo]; accumulates into dx [B,C,H,W] (the forward's input shape).
+template <typename T>
+void upsample_nearest_to_backward(const Tensor4<T>& dy, Tensor4<T>& dx, NearestCache& cache) {
+  const Index H = dx.dimension(2), W = dx.dimension(3), Ho = dy.dimension(2), Wo = dy.dimension(3);
+  check(dy.dimension(0) == dx.dimension(0) && dy.dimension(1) == dx.dimension(1),
+        "upsample_nearest_to_backward: batch/channel mismatch");
+  cache.update(H, W, Ho, Wo);
+  const Index* iy = cache.iy.data();
+  const Index* ix = cache.ix.data();
+  parallel_items(dx.dimension(0) * dx.dimension(1), dy.size(), [&](int64_t bc) {
+    const T* g = dy.data() + bc * Ho * Wo;
+    T* d = dx.data() + bc * H * W;
+    for (Index i = 0; i < Ho; ++i) {
+      T* row = d + iy[i] * W;
+      for (Index j = 0; j < Wo; ++j) row[ix[j]] += g[i * Wo + j];
+    }
+  });
+}
+
+/// Convenience forms that build the tables on each call (they allocate: use a cache in loops).
+template <typename T>
+void upsample_nearest_to_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Index Wo) {
+  NearestCache cache;
+  upsample_nearest_to_forward(x, y, Ho, Wo, cache);
+}
+template <typename T>
+void upsample_nearest_to_backward(const Tensor4<T>& dy, Tensor4<T>& dx) {
+  NearestCache cache;
+  upsample_nearest_to_backward(dy, dx, cache);
 }
 
 namespace detail {
@@ -149,9 +230,9 @@ template <typename T>
 void concat_channels_forward(const Tensor4<T>& a, const Tensor4<T>& b, Tensor4<T>& y) {
   const Index B = a.dimension(0), Ca = a.dimension(1), Cb = b.dimension(1);
   const Index HW = a.dimension(2) * a.dimension(3);
-  check(b.dimension(0) == B && b.dimension(2) == a.dimension(2) && b.dimension(3) == a.dimension(3),
-        "concat_channels: shapes ", shape_string(shape_of(a)), " and ", shape_string(shape_of(b)),
-        " differ outside the channel axis");
+  if (b.dimension(0) != B || b.dimension(2) != a.dimension(2) || b.dimension(3) != a.dimension(3))
+    fail("concat_channels: shapes ", shape_string(shape_of(a)), " and ", shape_string(shape_of(b)),
+         " differ outside the channel axis");
   ensure_shape(y, {B, Ca + Cb, a.dimension(2), a.dimension(3)});
   for (Index n = 0; n < B; ++n) {
     std::copy(a.data() + n * Ca * HW, a.data() + (n + 1) * Ca * HW, y.data() + n * (Ca + Cb) * HW);
