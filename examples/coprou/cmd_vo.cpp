@@ -53,8 +53,9 @@ int run_vo(const std::vector<std::string>& argv) {
   const std::vector<std::string> frames = list_pngs(seq + "/image_2");
   if (frames.size() < 2) fail(seq, "/image_2: needs at least two PNG frames, found ", frames.size());
 
-  nn::PoseNet<float> net;
-  nn::load_weights<float>(net, weights);
+  const SafeTensorsFile file = read_safetensors(weights);
+  nn::PoseNet<float> net(nn::infer_resnet_width(file));  // any width multiplier (coprou train's)
+  nn::load_weights<float>(net, file);
   net.set_training(false);
 
   const long long w_opt = args.get_int("width", 0), h_opt = args.get_int("height", 0);
