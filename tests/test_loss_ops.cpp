@@ -113,6 +113,28 @@ TEST_CASE("sigma_eff (combined, single), Laplace NLL and the sigma clamp", "[pho
     if (mode == UncertaintyMode::combined)
       REQUIRE_GRAD_OK(check_map_op("sigma_eff d/dwarped", sw, m, f, [&](const double* w, Tensor4<double>& g) { back(w, nullptr, &g); }));
   }
+  // with a floor: values below it are constant (zero gradient), the others unchanged
+  for (UncertaintyMode mode : {UncertaintyMode::combined, UncertaintyMode::single}) {
+    const double floor = 0.45;
+    auto f = [&](double* o) {
+      sigma_eff_forward(mode, st, &sw, se, floor);
+      std::copy(se.data(), se.data() + m, o);
+    };
+    auto back = [&](const double* w, Tensor4<double>* gt, Tensor4<double>* gw) {
+      sigma_eff_forward(mode, st, &sw, se, floor);
+      Tensor4<double> d(dims_of(se));
+      std::copy(w, w + m, d.data());
+      sigma_eff_backward(mode, st, &sw, se, d, gt, gw, floor);
+    };
+    sigma_eff_forward(mode, st, &sw, se, floor);
+    int floored = 0;
+    for (Index i = 0; i < m; ++i) floored += se.data()[i] == floor;
+    CHECK(floored > 0);      // the floor is active somewhere …
+    CHECK(floored < m / 2);  // … and not everywhere
+    REQUIRE_GRAD_OK(check_map_op("sigma_eff floor d/dtgt", st, m, f, [&](const double* w, Tensor4<double>& g) { back(w, &g, nullptr); }));
+    if (mode == UncertaintyMode::combined)
+      REQUIRE_GRAD_OK(check_map_op("sigma_eff floor d/dwarped", sw, m, f, [&](const double* w, Tensor4<double>& g) { back(w, nullptr, &g); }));
+  }
   Tensor4<double> r = random_tensor(10, 2, 3, 4, 5, 0, 1), out;
   const Index mr = r.size();
   auto f = [&](double* o) {

@@ -100,28 +100,8 @@ int run_diagnose(const std::vector<std::string>& argv) {
   if (args.has("json")) write_file_atomic(args.get("json", ""), j.dump(2) + "\n");
   if (args.has("poses")) write_kitti_poses(args.get("poses", ""), r.trajectory);
   if (args.has("maps")) {
-    const train::FrameMaps& m = r.visual;
-    if (m.frame < 0) fail("diagnose: frame ", vo.visual_frame, " has no maps (out of range, or no DepthNet)");
-    const int W = m.width, H = m.height, zoom = W < 400 ? 4 : 1;
-    std::vector<Image8> rows;
-    Image8 img = m.image;
-    rows.push_back(img);
-    std::vector<float> inv(m.depth.size());
-    for (size_t i = 0; i < inv.size(); ++i) inv[i] = 1.f / m.depth[i];
-    if (!m.gt_depth.empty()) {  // ground-truth inverse depth on the predicted one's scale (median)
-      std::vector<float> g(m.gt_depth.size(), NAN), gp, pp;
-      for (size_t i = 0; i < g.size(); ++i)
-        if (m.gt_depth[i] > 0) gp.push_back(m.gt_depth[i]), pp.push_back(m.depth[i]);
-      const double s = gp.empty() ? 1.0 : eval::percentile(gp, 50) / eval::percentile(pp, 50);
-      for (size_t i = 0; i < g.size(); ++i) g[i] = m.gt_depth[i] > 0 ? float(s / m.gt_depth[i]) : 0.f;
-      rows.push_back(eval::colorize(g, W, H, 0, eval::percentile(inv, 95)));
-    }
-    rows.push_back(eval::colorize(inv, W, H, 0, eval::percentile(inv, 95)));
-    rows.push_back(eval::colorize(m.sigma, W, H, 0, 1));
-    if (!m.sigma_eff.empty()) rows.push_back(eval::colorize(m.sigma_eff, W, H, 0, 1));
-    rows.push_back(eval::colorize(m.residual, W, H, 0, eval::percentile(m.residual, 99)));
-    for (auto& row : rows) row = eval::enlarge(row, zoom);
-    write_png(args.get("maps", ""), eval::stack_vertical(rows));
+    if (r.visual.frame < 0) fail("diagnose: frame ", vo.visual_frame, " has no maps (out of range, or no DepthNet)");
+    write_png(args.get("maps", ""), train_report::maps_picture(r.visual));
   }
   std::cout << j.dump() << "\n";
   return 0;

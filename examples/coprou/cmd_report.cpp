@@ -34,29 +34,6 @@ const char* kHelp =
     "                      ground-truth and predicted inverse depth, Sigma_t, sigma_eff, residual\n"
     "and prints the table.\n";
 
-coprou::Image8 maps_picture(const coprou::train::FrameMaps& m) {
-  using namespace coprou;
-  const int W = m.width, H = m.height, zoom = W < 400 ? 4 : 1;
-  std::vector<float> inv(m.depth.size());
-  for (size_t i = 0; i < inv.size(); ++i) inv[i] = 1.f / m.depth[i];
-  const double inv_hi = eval::percentile(inv, 98);
-  std::vector<Image8> rows{m.image};
-  if (!m.gt_depth.empty()) {  // ground truth on the prediction's scale (median ratio)
-    std::vector<float> gp, pp, g(m.gt_depth.size(), 0.f);
-    for (size_t i = 0; i < g.size(); ++i)
-      if (m.gt_depth[i] > 0) gp.push_back(m.gt_depth[i]), pp.push_back(m.depth[i]);
-    const double s = gp.empty() ? 1.0 : eval::percentile(gp, 50) / eval::percentile(pp, 50);
-    for (size_t i = 0; i < g.size(); ++i) g[i] = m.gt_depth[i] > 0 ? float(s / m.gt_depth[i]) : 0.f;
-    rows.push_back(eval::colorize(g, W, H, 0, inv_hi));
-  }
-  rows.push_back(eval::colorize(inv, W, H, 0, inv_hi));
-  rows.push_back(eval::colorize(m.sigma, W, H, 0, 1));
-  if (!m.sigma_eff.empty()) rows.push_back(eval::colorize(m.sigma_eff, W, H, 0, 1));
-  rows.push_back(eval::colorize(m.residual, W, H, 0, eval::percentile(m.residual, 99)));
-  for (auto& r : rows) r = eval::enlarge(r, zoom);
-  return eval::stack_vertical(rows);
-}
-
 std::string cell(const nlohmann::ordered_json& j, const char* key, const char* fmt) {
   if (!j.contains(key) || j[key].is_null()) return "-";
   char buf[32];
@@ -98,7 +75,7 @@ int run_report(const std::vector<std::string>& argv) {
     summary[name] = train_report::validation_json(results.back());
     write_kitti_poses(run + "/poses_" + name + ".txt", results.back().trajectory);
     if (results.back().visual.frame >= 0)
-      write_png(run + "/maps_" + name + ".png", maps_picture(results.back().visual));
+      write_png(run + "/maps_" + name + ".png", train_report::maps_picture(results.back().visual));
   }
   {
     train::ValidationResult r;

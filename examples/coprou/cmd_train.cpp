@@ -138,18 +138,7 @@ int run_train(const std::vector<std::string>& argv_in) {
   }
   cli::Args args("train", argv, {"config", "out", "stop-after"}, {"resume", "quiet"});
   const std::string config_path = args.require("config");
-  nlohmann::ordered_json raw;
-  {
-    const std::string text = read_file_text(config_path);
-    try {
-      raw = nlohmann::ordered_json::parse(text);
-    } catch (const std::exception& e) {
-      std::string msg = e.what();
-      for (char& ch : msg)
-        if (ch == '\n') ch = ' ';
-      fail(config_path, ": not valid JSON (", msg, ")");
-    }
-  }
+  nlohmann::ordered_json raw = train::read_config_json(config_path);
   for (const auto& s : sets) apply_override(raw, s, config_path);
   const train::TrainConfig cfg = train::config_from_json(raw, config_path);
   const LossConfig loss = cfg.loss_config();
@@ -222,6 +211,7 @@ int run_train(const std::vector<std::string>& argv_in) {
   std::signal(SIGINT, on_stop_signal);
   std::signal(SIGTERM, on_stop_signal);
   train::TrainStep<T> trainer(loss), warmup_trainer(cfg.warmup_loss_config());
+  trainer.sigma_grad_scale = cfg.sigma_grad_scale;
   train::Batch<T> batch;
   train::SampleOrder order;
   std::vector<int64_t> indices;

@@ -13,6 +13,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "coprou/eval/colormap.hpp"
 #include "coprou/io/file.hpp"
 #include "coprou/loss/objective.hpp"
 #include "coprou/train/validate.hpp"
@@ -150,6 +151,31 @@ inline void truncate_log(const std::string& path, int64_t step) {
     if (s <= step) kept += line + "\n";
   }
   coprou::write_file_atomic(path, kept);
+}
+
+/// The maps of one frame stacked: image, ground-truth inverse depth on the prediction's scale
+/// (median ratio), predicted inverse depth, Σ_t, σ_eff, residual (small maps enlarged ×4).
+inline coprou::Image8 maps_picture(const coprou::train::FrameMaps& m) {
+  using namespace coprou;
+  const int W = m.width, H = m.height, zoom = W < 400 ? 4 : 1;
+  std::vector<float> inv(m.depth.size());
+  for (size_t i = 0; i < inv.size(); ++i) inv[i] = 1.f / m.depth[i];
+  const double inv_hi = eval::percentile(inv, 98);
+  std::vector<Image8> rows{m.image};
+  if (!m.gt_depth.empty()) {  // ground truth on the prediction's scale (median ratio)
+    std::vector<float> gp, pp, g(m.gt_depth.size(), 0.f);
+    for (size_t i = 0; i < g.size(); ++i)
+      if (m.gt_depth[i] > 0) gp.push_back(m.gt_depth[i]), pp.push_back(m.depth[i]);
+    const double s = gp.empty() ? 1.0 : eval::percentile(gp, 50) / eval::percentile(pp, 50);
+    for (size_t i = 0; i < g.size(); ++i) g[i] = m.gt_depth[i] > 0 ? float(s / m.gt_depth[i]) : 0.f;
+    rows.push_back(eval::colorize(g, W, H, 0, inv_hi));
+  }
+  rows.push_back(eval::colorize(inv, W, H, 0, inv_hi));
+  rows.push_back(eval::colorize(m.sigma, W, H, 0, 1));
+  if (!m.sigma_eff.empty()) rows.push_back(eval::colorize(m.sigma_eff, W, H, 0, 1));
+  rows.push_back(eval::colorize(m.residual, W, H, 0, eval::percentile(m.residual, 99)));
+  for (auto& r : rows) r = eval::enlarge(r, zoom);
+  return eval::stack_vertical(rows);
 }
 
 }  // namespace train_report

@@ -55,6 +55,7 @@ struct LossConfig {
   double alpha = 0.85;  ///< r = (1−α)·L1 + α·ssim_loss
   SsimOptions ssim;
   double sigma_min = 0, sigma_max = 1;  ///< clamp of the warped reference uncertainty
+  double sigma_eff_min = 0;  ///< σ_eff = max(σ_eff, this); 0 (off) in every preset
   MaskedMeanOptions masked_mean;
   double w_photo = 1.0, w_geo = 0.6, w_smooth = 0.1;
   double smooth_eps = 1e-7;
@@ -96,7 +97,7 @@ struct LossConfig {
   /// Sets one switch by name (the tool's options and the trainer's config use the same keys):
   /// sampling, rotation, uncertainty, geometry_weighting, self_mask, auto_mask, clamp_l1,
   /// with_ssim, masked_mean, fraction_threshold, count_threshold, alpha, ssim_c1, ssim_c2,
-  /// w_photo, w_geo, w_smooth, min_depth, scales.
+  /// w_photo, w_geo, w_smooth, min_depth, scales, sigma_eff_min.
   void set(const std::string& key, const std::string& value) {
     auto number = [&](double& dst) { dst = parse_number(value, "loss option " + key); };
     auto boolean = [&](bool& dst) {
@@ -141,7 +142,10 @@ struct LossConfig {
       number(w_geo);
     else if (key == "w_smooth")
       number(w_smooth);
-    else if (key == "min_depth")
+    else if (key == "sigma_eff_min") {
+      number(sigma_eff_min);
+      check(sigma_eff_min >= 0 && sigma_eff_min < 1, "loss option sigma_eff_min: expected 0 <= value < 1, got ", sigma_eff_min);
+    } else if (key == "min_depth")
       number(warp.min_depth);
     else if (key == "scales") {
       const long long n = parse_integer(value, "loss option scales");
@@ -155,7 +159,7 @@ struct LossConfig {
     return {
         "sampling",  "rotation",    "uncertainty",        "geometry_weighting", "self_mask", "auto_mask", "clamp_l1",
         "with_ssim", "masked_mean", "fraction_threshold", "count_threshold",    "alpha",     "ssim_c1",   "ssim_c2",
-        "w_photo",   "w_geo",       "w_smooth",           "min_depth",          "scales"};
+        "w_photo",   "w_geo",       "w_smooth",           "min_depth",          "scales",    "sigma_eff_min"};
   }
 };
 

@@ -99,7 +99,8 @@ class PairwiseTerm {
       for (Index i = 0; i < plane; ++i) op[i] = cfg.self_mask == SelfMask::off ? rp[i] : rp[i] * wp[i];
     });
     if (cfg.uses_sigma()) {
-      sigma_eff_forward(cfg.uncertainty, *in.tgt_sigma, combined ? &warped_sigma : nullptr, sigma_eff);
+      sigma_eff_forward(cfg.uncertainty, *in.tgt_sigma, combined ? &warped_sigma : nullptr, sigma_eff,
+                        static_cast<T>(cfg.sigma_eff_min));
       laplace_nll_forward(r_weighted, sigma_eff, photo_map);
     }
     const Tensor4<T>& photo = cfg.uses_sigma() ? photo_map : r_weighted;  // without σ the map is r itself
@@ -178,7 +179,7 @@ class PairwiseTerm {
     if (cfg.uses_sigma()) {
       resize_zero(d_warped_sigma_, map_dims);
       sigma_eff_backward(cfg.uncertainty, *in.tgt_sigma, combined ? &warped_sigma : nullptr, sigma_eff, d_sigma_eff_,
-                         g.tgt_sigma, combined ? &d_warped_sigma_ : nullptr);
+                         g.tgt_sigma, combined ? &d_warped_sigma_ : nullptr, static_cast<T>(cfg.sigma_eff_min));
     }
 
     resize_zero(d_warped_img_, img_dims);

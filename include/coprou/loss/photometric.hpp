@@ -82,39 +82,43 @@ void clamp_backward(const Tensor<T, Rank>& in, T lo, T hi, const Tensor<T, Rank>
 }
 
 /// σ_eff [B,1,H,W] from the term's target uncertainty Σ_t and the warped, clamped reference
-/// uncertainty Σ̃ (only read in `combined`). Not defined for `none`.
+/// uncertainty Σ̃ (only read in `combined`). Not defined for `none`. `floor` > 0 (the
+/// `sigma_eff_min` option; 0 in every preset) gives σ_eff = max(σ_eff, floor), which bounds the
+/// Laplace term r/σ + log σ from below where residuals vanish (textureless road, sky).
 template <typename T>
 void sigma_eff_forward(UncertaintyMode mode, const Tensor4<T>& tgt_sigma, const Tensor4<T>* warped_sigma,
-                       Tensor4<T>& sigma_eff) {
+                       Tensor4<T>& sigma_eff, T floor = T(0)) {
   check(mode != UncertaintyMode::none, "sigma_eff: uncertainty mode 'none' has no sigma");
   ensure_shape(sigma_eff, dims_of(tgt_sigma));
-  if (mode == UncertaintyMode::single) {
-    sigma_eff = tgt_sigma;
-    return;
+  const bool combined = mode == UncertaintyMode::combined;
+  if (combined) {
+    check(warped_sigma != nullptr, "sigma_eff: combined mode needs the warped reference sigma");
+    check_shape<T, 4>(*warped_sigma, dims_of(tgt_sigma), "warped reference sigma");
   }
-  check(warped_sigma != nullptr, "sigma_eff: combined mode needs the warped reference sigma");
-  check_shape<T, 4>(*warped_sigma, dims_of(tgt_sigma), "warped reference sigma");
   for (Index i = 0; i < tgt_sigma.size(); ++i) {
-    const T a = tgt_sigma.data()[i], b = warped_sigma->data()[i];
-    sigma_eff.data()[i] = std::sqrt(a * a + b * b);
+    const T a = tgt_sigma.data()[i], b = combined ? warped_sigma->data()[i] : T(0);
+    const T raw = combined ? std::sqrt(a * a + b * b) : a;
+    sigma_eff.data()[i] = raw < floor ? floor : raw;
   }
 }
 
-/// Accumulates into d_tgt_sigma and (combined) d_warped_sigma.
+/// Accumulates into d_tgt_sigma and (combined) d_warped_sigma; no gradient where the floor holds.
 template <typename T>
 void sigma_eff_backward(UncertaintyMode mode, const Tensor4<T>& tgt_sigma, const Tensor4<T>* warped_sigma,
                         const Tensor4<T>& sigma_eff, const Tensor4<T>& d_sigma_eff, Tensor4<T>* d_tgt_sigma,
-                        Tensor4<T>* d_warped_sigma) {
+                        Tensor4<T>* d_warped_sigma, T floor = T(0)) {
   for (Index i = 0; i < tgt_sigma.size(); ++i) {
     const T g = d_sigma_eff.data()[i];
     if (mode == UncertaintyMode::single) {
-      if (d_tgt_sigma) d_tgt_sigma->data()[i] += g;
+      if (d_tgt_sigma && !(tgt_sigma.data()[i] < floor)) d_tgt_sigma->data()[i] += g;
       continue;
     }
     // forward: σ = sqrt(Σ_t² + Σ̃²) → ∂σ/∂Σ_t = Σ_t/σ, ∂σ/∂Σ̃ = Σ̃/σ
-    const T s = sigma_eff.data()[i];
-    if (d_tgt_sigma) d_tgt_sigma->data()[i] += g * tgt_sigma.data()[i] / s;
-    if (d_warped_sigma) d_warped_sigma->data()[i] += g * warped_sigma->data()[i] / s;
+    const T a = tgt_sigma.data()[i], b = warped_sigma->data()[i];
+    const T s = std::sqrt(a * a + b * b);
+    if (s < floor) continue;  // forward: σ = floor, a constant
+    if (d_tgt_sigma) d_tgt_sigma->data()[i] += g * a / s;
+    if (d_warped_sigma) d_warped_sigma->data()[i] += g * b / s;
   }
 }
 

@@ -60,6 +60,8 @@ struct TrainConfig {
   /// the preset's σ_eff: from random weights Σ → 0 otherwise drags the shared decoder into a
   /// saturated, constant depth within a few dozen steps (docs/training.md).
   int64_t uncertainty_warmup_steps = 0;
+  /// Scale of the gradient Σ sends into the DepthNet's shared layers (TrainStep::sigma_grad_scale).
+  double sigma_grad_scale = 1.0;
 
   /// The loss of the warm-up steps: the configured one without uncertainty.
   LossConfig warmup_loss_config() const {
@@ -206,6 +208,7 @@ inline TrainConfig config_from_json(const nlohmann::ordered_json& j, const std::
   top.integer("log_every", c.log_every, 1, 1ll << 40);
   top.integer("threads", c.threads, 0, 1024);
   top.integer("uncertainty_warmup_steps", c.uncertainty_warmup_steps, 0, 1ll << 40);
+  top.number("sigma_grad_scale", c.sigma_grad_scale, 0, 1);
   top.number("max_train_seconds", c.max_train_seconds, 0, 1e9);
   top.number("lr", c.lr, 0, 1);
   top.number("pose_lr", c.pose_lr, 0, 1);
@@ -260,19 +263,20 @@ inline TrainConfig config_from_json(const nlohmann::ordered_json& j, const std::
   return c;
 }
 
-inline TrainConfig read_config(const std::string& path) {
+/// The JSON text of a configuration file, parsed (one-line error naming the file otherwise).
+inline nlohmann::ordered_json read_config_json(const std::string& path) {
   const std::string text = read_file_text(path);
-  nlohmann::ordered_json j;
   try {
-    j = nlohmann::ordered_json::parse(text);
+    return nlohmann::ordered_json::parse(text);
   } catch (const std::exception& e) {
     std::string msg = e.what();
     for (char& ch : msg)
       if (ch == '\n') ch = ' ';
     fail(path, ": not valid JSON (", msg, ")");
   }
-  return config_from_json(j, path);
 }
+
+inline TrainConfig read_config(const std::string& path) { return config_from_json(read_config_json(path), path); }
 
 /// Every key with its resolved value.
 inline nlohmann::ordered_json config_to_json(const TrainConfig& c) {
@@ -294,6 +298,7 @@ inline nlohmann::ordered_json config_to_json(const TrainConfig& c) {
   j["log_every"] = c.log_every;
   j["threads"] = c.threads;
   j["uncertainty_warmup_steps"] = c.uncertainty_warmup_steps;
+  j["sigma_grad_scale"] = c.sigma_grad_scale;
   j["max_train_seconds"] = c.max_train_seconds;
   j["preset"] = c.preset;
   j["lr"] = c.lr;

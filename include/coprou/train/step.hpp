@@ -34,6 +34,10 @@ template <typename T>
 class TrainStep {
  public:
   explicit TrainStep(const LossConfig& cfg) : objective_(cfg) {}
+  /// Scales the gradient that Σ sends back into the DepthNet (1: the exact gradient). Σ's own
+  /// output weights learn at the same speed under Adam whatever the scale (Adam is invariant to
+  /// it per element); what shrinks is Σ's pull on the features it shares with the disparity.
+  double sigma_grad_scale = 1.0;
   Objective<T>& objective() { return objective_; }
 
   /// Steps 1–5: forward, the objective, backward into the model's parameter gradients.
@@ -92,6 +96,10 @@ class TrainStep {
     for (size_t f = 0; f < F; ++f) {
       Frame& fr = frames_[f];
       resize_zero(d_out_, dims_of(fr.cache.output(0)));
+      if (with_sigma && sigma_grad_scale != 1.0) {
+        T* ds = fr.d_sigma.data();
+        for (Index i = 0; i < fr.d_sigma.size(); ++i) ds[i] *= T(sigma_grad_scale);
+      }
       nn::split_depth_sigma_backward(fr.depth, &fr.d_depth, with_sigma ? &fr.d_sigma : nullptr, d_out_);
       model.depth.backward(*fr.img, {&d_out_, nullptr, nullptr, nullptr}, nullptr, fr.cache);
     }
