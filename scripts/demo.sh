@@ -52,4 +52,9 @@ for net in final initial; do
 done
 # 4. the verdict: trained vs untrained vs constant velocity (summary.json, table, pictures)
 "$COPROU" report --run "$RUN" --sequence "$VAL"
+# coprou vo and the report's own VO run must agree to the byte
+for pair in "final trained" "initial untrained"; do
+  set -- $pair
+  cmp -s "$RUN/vo_$1.txt" "$RUN/poses_$2.txt" || { echo "demo: coprou vo and coprou report disagree ($1)" >&2; exit 1; }
+done
 echo "demo: results in $RUN (summary.json, trajectories.svg, maps_trained.png)"
