@@ -38,6 +38,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "bench_args.hpp"
 #include "coprou/core/error.hpp"
 #include "coprou/core/rng.hpp"
 #include "coprou/loss/objective.hpp"
@@ -90,15 +91,7 @@ namespace {
 using namespace coprou;
 
 std::map<std::string, std::string> parse(int argc, char** argv, const std::vector<std::string>& keys) {
-  std::map<std::string, std::string> out;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    if (a.rfind("--", 0) != 0 || std::find(keys.begin(), keys.end(), a.substr(2)) == keys.end())
-      fail("coprou-memory-step: unknown argument '", a, "'");
-    if (i + 1 >= argc) fail("coprou-memory-step: option ", a, " needs a value");
-    out[a.substr(2)] = argv[++i];
-  }
-  return out;
+  return bench::parse_options(argc, argv, 1, keys, "coprou-memory-step");
 }
 double get(const std::map<std::string, std::string>& m, const std::string& k, double fallback, bool zero_ok = false) {
   auto it = m.find(k);
