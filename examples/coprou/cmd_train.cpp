@@ -33,7 +33,7 @@ namespace {
 const char* kHelp =
     "usage: coprou train --config CONFIG.json [--out RUN_DIR] [--resume] [--set KEY=VALUE]...\n"
     "                    [--quiet]\n\n"
-    "Trains the DepthNet and the PoseNet from random weights (hash-free: seeded) on a KITTI-layout\n"
+    "Trains the DepthNet and the PoseNet from random weights (from the seed) on a KITTI-layout\n"
     "dataset with the CoProU objective. Writes into RUN_DIR (default runs/<config stem>):\n"
     "  config.json          the resolved configuration (every key)\n"
     "  log.jsonl            one line per logged step (losses, lr, images/s) and per validation\n"
