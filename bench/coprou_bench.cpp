@@ -52,21 +52,6 @@ long get(const std::map<std::string, std::string>& m, const std::string& k, long
   return v;
 }
 
-// Kaiming-uniform-like weights, BatchNorm near identity: realistic activation sizes.
-void init(nn::PoseNet<float>& net) {
-  Rng rng(1);
-  net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
-    if (r.kind == nn::ParamKind::counter) return;
-    if (r.shape.size() == 4) {
-      const double fan = double(r.shape[1] * r.shape[2] * r.shape[3]);
-      for (int64_t i = 0; i < r.size; ++i) r.value[i] = float(rng.uniform(-1, 1) * std::sqrt(6.0 / fan));
-    } else if (r.name.find("bias") != std::string::npos || r.name.find("running_mean") != std::string::npos) {
-      for (int64_t i = 0; i < r.size; ++i) r.value[i] = float(rng.uniform(-0.1, 0.1));
-    } else {
-      for (int64_t i = 0; i < r.size; ++i) r.value[i] = float(rng.uniform(0.8, 1.2));
-    }
-  }));
-}
 
 template <typename Fn>
 std::vector<double> time_runs(int warmup, int repeats, Fn&& fn) {
@@ -118,7 +103,7 @@ int posenet_infer(int argc, char** argv) {
   const long W = get(a, "width", 832), H = get(a, "height", 256);
   const int threads = set_threads(get(a, "threads", 2));
   nn::PoseNet<float> net;
-  init(net);
+  bench::init_weights(net, 1);
   net.set_training(false);
   Tensor4<float> x(1, 6, H, W);
   Rng rng(2);
@@ -134,7 +119,7 @@ int posenet_train(int argc, char** argv) {
   const long B = get(a, "batch", 4), W = get(a, "width", 416), H = get(a, "height", 128);
   const int threads = set_threads(get(a, "threads", 2));
   nn::PoseNet<float> net;
-  init(net);
+  bench::init_weights(net, 1);
   net.set_training(true);
   Tensor4<float> x(B, 6, H, W);
   Rng rng(3);

@@ -118,23 +118,6 @@ double status_mib(const std::string& key) {
 }
 double round1(double v) { return std::round(v * 10) / 10; }
 
-// Kaiming-uniform-like weights, BatchNorm near identity (as coprou-bench): realistic activations.
-template <typename Module>
-void init(Module& net, uint64_t seed) {
-  Rng rng(seed);
-  net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
-    if (r.kind == nn::ParamKind::counter) return;
-    if (r.shape.size() == 4) {
-      const double fan = double(r.shape[1] * r.shape[2] * r.shape[3]);
-      for (int64_t i = 0; i < r.size; ++i) r.value[i] = float(rng.uniform(-1, 1) * std::sqrt(6.0 / fan));
-    } else if (r.name.find("bias") != std::string::npos || r.name.find("running_mean") != std::string::npos) {
-      for (int64_t i = 0; i < r.size; ++i) r.value[i] = float(rng.uniform(-0.1, 0.1));
-    } else {
-      for (int64_t i = 0; i < r.size; ++i) r.value[i] = float(rng.uniform(0.8, 1.2));
-    }
-  }));
-}
-
 int run(int argc, char** argv) {
   const auto a = parse(argc, argv, {"width", "height", "batch", "threads", "steps", "objective", "width-mult"});
   const Index W = Index(get(a, "width", 416)), H = Index(get(a, "height", 128)), B = Index(get(a, "batch", 4));
@@ -150,8 +133,8 @@ int run(int argc, char** argv) {
 
   nn::DepthNet<float> depth_net(width_mult);
   nn::PoseNet<float> pose_net(width_mult);
-  init(depth_net, 1);
-  init(pose_net, 2);
+  bench::init_weights(depth_net, 1);
+  bench::init_weights(pose_net, 2);
   depth_net.set_training(true);
   pose_net.set_training(true);
 

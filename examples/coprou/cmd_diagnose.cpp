@@ -81,18 +81,7 @@ int run_diagnose(const std::vector<std::string>& argv) {
       pose_path = args.get("weights", "") + "/posenet.safetensors";
       depth_path = args.get("weights", "") + "/depthnet.safetensors";
     }
-    const SafeTensorsFile pf = read_safetensors(pose_path);
-    double depth_width = 1.0;
-    int heads = 4;
-    SafeTensorsFile df;
-    if (!depth_path.empty()) {
-      df = read_safetensors(depth_path);
-      depth_width = nn::infer_resnet_width(df);
-      heads = nn::infer_depthnet_scales(df);
-    }
-    train::VoModel<T> model(depth_width, nn::infer_resnet_width(pf), heads);
-    nn::load_weights<T>(model.pose, pf);
-    if (!depth_path.empty()) nn::load_weights<T>(model.depth, df);
+    train::VoModel<T> model = train_report::load_model<T>(pose_path, depth_path);
     vo.depth_metrics = !depth_path.empty();
     r = train::validate_sequence(model, data, 0, vo);
   }

@@ -66,11 +66,7 @@ int run_report(const std::vector<std::string>& argv) {
   std::vector<train::ValidationResult> results;
   for (const char* name : {"trained", "untrained"}) {
     const std::string dir = run + (std::string(name) == "trained" ? "/final" : "/initial");
-    const SafeTensorsFile pf = read_safetensors(dir + "/posenet.safetensors");
-    const SafeTensorsFile df = read_safetensors(dir + "/depthnet.safetensors");
-    train::VoModel<T> model(nn::infer_resnet_width(df), nn::infer_resnet_width(pf), nn::infer_depthnet_scales(df));
-    nn::load_weights<T>(model.pose, pf);
-    nn::load_weights<T>(model.depth, df);
+    train::VoModel<T> model = train_report::load_model<T>(dir + "/posenet.safetensors", dir + "/depthnet.safetensors");
     results.push_back(train::validate_sequence(model, data, 0, vo));
     summary[name] = train_report::validation_json(results.back());
     write_kitti_poses(run + "/poses_" + name + ".txt", results.back().trajectory);

@@ -16,9 +16,30 @@
 #include "coprou/eval/colormap.hpp"
 #include "coprou/io/file.hpp"
 #include "coprou/loss/objective.hpp"
+#include "coprou/nn/weights.hpp"
 #include "coprou/train/validate.hpp"
 
 namespace train_report {
+
+/// A model from released-name weight files, widths and heads read from the files; without a
+/// DepthNet file the DepthNet keeps its default (width 1, 4 heads) and is not loaded.
+template <typename T>
+coprou::train::VoModel<T> load_model(const std::string& posenet_path, const std::string& depthnet_path) {
+  using namespace coprou;
+  const SafeTensorsFile pf = read_safetensors(posenet_path);
+  double depth_width = 1.0;
+  int heads = 4;
+  SafeTensorsFile df;
+  if (!depthnet_path.empty()) {
+    df = read_safetensors(depthnet_path);
+    depth_width = nn::infer_resnet_width(df);
+    heads = nn::infer_depthnet_scales(df);
+  }
+  train::VoModel<T> model(depth_width, nn::infer_resnet_width(pf), heads);
+  nn::load_weights<T>(model.pose, pf);
+  if (!depthnet_path.empty()) nn::load_weights<T>(model.depth, df);
+  return model;
+}
 
 inline std::string duration_text(double s) {
   if (!std::isfinite(s) || s < 0) return "?";
