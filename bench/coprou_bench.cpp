@@ -8,7 +8,17 @@
 //   coprou-bench loss [--batch 4 --width 416 --height 128] [--preset coprou-official] [--scales 1]
 //                     [--repeats 5] [--threads 2]
 // loss: one forward and one backward of the whole objective (two references, both directions,
-// smoothness; float), gradients to every depth, uncertainty and pose.
+// smoothness; float), gradients to every depth, uncertainty and pose. With `--inputs DIR` the
+// inputs are the .npy files of DIR (the names of a parity `inputs/` folder, as `coprou loss` reads
+// them), cast to float, so bench/objective_torch.py can time the same inputs.
+//   coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]
+//                           [--preset coprou-paper] [--scales 3] [--repeats 5] [--threads 2]
+// train-step: the trainer's whole step (train::TrainStep::run: DepthNet on the target and both
+// references, PoseNet on the 4 pairs, the objective, backward) and one AdamW update.
+//   coprou-bench depthnet-train [--batch 12 --width 192 --height 64] [--depth-width 1] [--repeats 5]
+// depthnet-train: zero the gradients, a training-mode DepthNet forward of [B,3,H,W], the loss
+// ½|out₀|² over the finest output's two channels, backward, one AdamW update.
+// bench/train_step_torch.py does both in PyTorch.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -27,9 +37,12 @@
 #include "bench_args.hpp"
 #include "coprou/core/error.hpp"
 #include "coprou/core/rng.hpp"
+#include "coprou/core/npy.hpp"
 #include "coprou/loss/objective.hpp"
+#include "coprou/nn/depthnet.hpp"
 #include "coprou/nn/optim.hpp"
 #include "coprou/nn/posenet.hpp"
+#include "coprou/train/step.hpp"
 
 namespace {
 
@@ -51,7 +64,40 @@ long get(const std::map<std::string, std::string>& m, const std::string& k, long
   if (used != it->second.size() || v <= 0) fail("coprou-bench: --", k, " expects a positive integer");
   return v;
 }
+double get_real(const std::map<std::string, std::string>& m, const std::string& k, double fallback) {
+  auto it = m.find(k);
+  if (it == m.end()) return fallback;
+  size_t used = 0;
+  double v = 0;
+  try {
+    v = std::stod(it->second, &used);
+  } catch (...) {
+    used = 0;
+  }
+  if (used != it->second.size() || !(v > 0)) fail("coprou-bench: --", k, " expects a positive number");
+  return v;
+}
 
+// Smooth images in the normalised range, shifted per frame: realistic masks and sample positions.
+void smooth_image(Tensor4<float>& t, Index B, Index H, Index W, double shift, Rng& rng) {
+  t.resize(B, 3, H, W);
+  for (Index b = 0; b < B; ++b)
+    for (Index c = 0; c < 3; ++c)
+      for (Index y = 0; y < H; ++y)
+        for (Index x = 0; x < W; ++x)
+          t(b, c, y, x) = float(std::sin(0.11 * (x + shift) + c) * std::cos(0.07 * y) + 0.1 * rng.uniform(-1, 1));
+}
+// fx = fy = 0.58·W, principal point at the centre.
+void bench_intrinsics(Tensor3<float>& K, Index B, Index H, Index W) {
+  K.resize(B, 3, 3);
+  K.setZero();
+  for (Index b = 0; b < B; ++b) {
+    K(b, 0, 0) = K(b, 1, 1) = float(0.58 * W);
+    K(b, 0, 2) = float(0.5 * W);
+    K(b, 1, 2) = float(0.5 * H);
+    K(b, 2, 2) = 1;
+  }
+}
 
 template <typename Fn>
 std::vector<double> time_runs(int warmup, int repeats, Fn&& fn) {
@@ -65,7 +111,8 @@ std::vector<double> time_runs(int warmup, int repeats, Fn&& fn) {
   return ms;
 }
 
-void report(const std::string& name, long batch, long width, long height, int threads, std::vector<double> ms) {
+void report(const std::string& name, long batch, long width, long height, int threads, std::vector<double> ms,
+            const nlohmann::ordered_json& extra = nlohmann::ordered_json::object()) {
   std::sort(ms.begin(), ms.end());
   const size_t n = ms.size();
   const double median = n % 2 ? ms[n / 2] : 0.5 * (ms[n / 2 - 1] + ms[n / 2]);
@@ -80,6 +127,7 @@ void report(const std::string& name, long batch, long width, long height, int th
   j["median_ms"] = std::round(median * 1000) / 1000;
   j["min_ms"] = std::round(ms.front() * 1000) / 1000;
   j["max_ms"] = std::round(ms.back() * 1000) / 1000;
+  for (const auto& e : extra.items()) j[e.key()] = e.value();
 #ifdef EIGEN_USE_BLAS
   j["blas"] = true;
 #else
@@ -141,35 +189,56 @@ int posenet_train(int argc, char** argv) {
 }
 
 int loss(int argc, char** argv) {
-  const auto a = parse(argc, argv, {"batch", "width", "height", "preset", "scales", "repeats", "threads"});
-  const long B = get(a, "batch", 4), W = get(a, "width", 416), H = get(a, "height", 128);
+  const auto a = parse(argc, argv, {"batch", "width", "height", "preset", "scales", "repeats", "threads", "inputs"});
+  long B = get(a, "batch", 4), W = get(a, "width", 416), H = get(a, "height", 128);
   const int threads = set_threads(get(a, "threads", 2));
   LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-official");
   cfg.scales = static_cast<int>(get(a, "scales", 1));
-  // Smooth images, slanted depths, a forward motion: realistic masks and sample positions.
-  Rng rng(4);
-  auto image = [&](Tensor4<float>& t, double shift) {
-    t.resize(B, 3, H, W);
-    for (Index b = 0; b < B; ++b)
-      for (Index c = 0; c < 3; ++c)
-        for (Index y = 0; y < H; ++y)
-          for (Index x = 0; x < W; ++x)
-            t(b, c, y, x) = float(std::sin(0.11 * (x + shift) + c) * std::cos(0.07 * y) + 0.1 * rng.uniform(-1, 1));
-  };
-  auto map = [&](Tensor4<float>& t, double lo, double hi) {
-    t.resize(B, 1, H, W);
-    for (Index b = 0; b < B; ++b)
-      for (Index y = 0; y < H; ++y)
-        for (Index x = 0; x < W; ++x) t(b, 0, y, x) = float(lo + (hi - lo) * (double(y) / H) + 0.05 * rng.uniform());
-  };
   Tensor4<float> tgt, depth, sigma, d_depth, d_sigma;
   std::vector<Tensor4<float>> ref(2), ref_depth(2), ref_sigma(2), d_ref_depth(2), d_ref_sigma(2);
   std::vector<Tensor2<float>> pose(2), pose_inv(2), d_pose(2), d_pose_inv(2);
-  image(tgt, 0);
-  map(depth, 30, 3);
-  map(sigma, 0.2, 0.6);
-  Tensor3<float> K(B, 3, 3);
-  K.setZero();
+  Tensor3<float> K;
+  if (a.count("inputs")) {
+    const std::string dir = a.at("inputs") + "/";
+    auto load4 = [&](Tensor4<float>& t, const std::string& name) { t = read_npy_tensor<float, 4>(dir + name); };
+    auto load2 = [&](Tensor2<float>& t, const std::string& name) { t = read_npy_tensor<float, 2>(dir + name); };
+    load4(tgt, "tgt_img.npy");
+    load4(depth, "tgt_depth.npy");
+    load4(sigma, "tgt_sigma.npy");
+    K = read_npy_tensor<float, 3>(dir + "intrinsics.npy");
+    for (int k = 0; k < 2; ++k) {
+      const std::string s = std::to_string(k);
+      load4(ref[k], "ref_img_" + s + ".npy");
+      load4(ref_depth[k], "ref_depth_" + s + ".npy");
+      load4(ref_sigma[k], "ref_sigma_" + s + ".npy");
+      load2(pose[k], "pose_" + s + ".npy");
+      load2(pose_inv[k], "pose_inv_" + s + ".npy");
+    }
+    B = tgt.dimension(0), H = tgt.dimension(2), W = tgt.dimension(3);
+  } else {
+    // Smooth images, slanted depths, a forward motion: realistic masks and sample positions.
+    Rng rng(4);
+    auto map = [&](Tensor4<float>& t, double lo, double hi) {
+      t.resize(B, 1, H, W);
+      for (Index b = 0; b < B; ++b)
+        for (Index y = 0; y < H; ++y)
+          for (Index x = 0; x < W; ++x) t(b, 0, y, x) = float(lo + (hi - lo) * (double(y) / H) + 0.05 * rng.uniform());
+    };
+    smooth_image(tgt, B, H, W, 0, rng);
+    map(depth, 30, 3);
+    map(sigma, 0.2, 0.6);
+    bench_intrinsics(K, B, H, W);
+    for (int k = 0; k < 2; ++k) {
+      smooth_image(ref[k], B, H, W, k == 0 ? -2.0 : 2.0, rng);
+      map(ref_depth[k], 30, 3);
+      map(ref_sigma[k], 0.2, 0.6);
+      for (Tensor2<float>* p : {&pose[k], &pose_inv[k]}) {
+        p->resize(B, 6);
+        p->setZero();
+        for (Index b = 0; b < B; ++b) (*p)(b, 2) = float((k == 0) == (p == &pose[k]) ? 0.8 : -0.8);
+      }
+    }
+  }
   ObjectiveInputs<float> in;
   ObjectiveGrads<float> g;
   in.tgt_img = &tgt;
@@ -178,21 +247,7 @@ int loss(int argc, char** argv) {
   in.intrinsics = &K;
   g.tgt_depth = &d_depth;
   g.tgt_sigma = &d_sigma;
-  for (Index b = 0; b < B; ++b) {
-    K(b, 0, 0) = K(b, 1, 1) = float(0.58 * W);
-    K(b, 0, 2) = float(0.5 * W);
-    K(b, 1, 2) = float(0.5 * H);
-    K(b, 2, 2) = 1;
-  }
   for (int k = 0; k < 2; ++k) {
-    image(ref[k], k == 0 ? -2.0 : 2.0);
-    map(ref_depth[k], 30, 3);
-    map(ref_sigma[k], 0.2, 0.6);
-    for (Tensor2<float>* p : {&pose[k], &pose_inv[k]}) {
-      p->resize(B, 6);
-      p->setZero();
-      for (Index b = 0; b < B; ++b) (*p)(b, 2) = float((k == 0) == (p == &pose[k]) ? 0.8 : -0.8);
-    }
     in.ref_imgs.push_back(&ref[k]);
     in.ref_depths.push_back(&ref_depth[k]);
     in.ref_sigmas.push_back(&ref_sigma[k]);
@@ -220,6 +275,74 @@ int loss(int argc, char** argv) {
   return 0;
 }
 
+int train_step(int argc, char** argv) {
+  const auto a = parse(argc, argv, {"batch", "width", "height", "depth-width", "pose-width", "preset", "scales",
+                                    "repeats", "threads"});
+  const long B = get(a, "batch", 4), W = get(a, "width", 104), H = get(a, "height", 32);
+  const double dw = get_real(a, "depth-width", 0.25), pw = get_real(a, "pose-width", 0.25);
+  const int threads = set_threads(get(a, "threads", 2));
+  LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-paper");
+  cfg.scales = static_cast<int>(get(a, "scales", 3));
+  train::VoModel<float> model(dw, pw);
+  bench::init_weights(model, 5);
+  Rng rng(6);
+  Tensor4<float> tgt;
+  std::vector<Tensor4<float>> refs(2);
+  smooth_image(tgt, B, H, W, 0, rng);
+  smooth_image(refs[0], B, H, W, -2, rng);
+  smooth_image(refs[1], B, H, W, 2, rng);
+  Tensor3<float> K;
+  bench_intrinsics(K, B, H, W);
+  train::StepInputs<float> in;
+  in.tgt = &tgt;
+  in.refs = {&refs[0], &refs[1]};
+  in.intrinsics = &K;
+  train::TrainStep<float> step(cfg);
+  nn::AdamWOptions o;
+  o.lr = 1e-4;
+  nn::AdamW<float> opt(o);
+  const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
+    step.run(model, in);
+    opt.step(model);
+  });
+  nlohmann::ordered_json extra;
+  extra["depth_width"] = dw;
+  extra["pose_width"] = pw;
+  extra["preset"] = cfg.preset;
+  extra["scales"] = cfg.scales;
+  report("train-step", B, W, H, threads, ms, extra);
+  return 0;
+}
+
+int depthnet_train(int argc, char** argv) {
+  const auto a = parse(argc, argv, {"batch", "width", "height", "depth-width", "repeats", "threads"});
+  const long B = get(a, "batch", 12), W = get(a, "width", 192), H = get(a, "height", 64);
+  const double dw = get_real(a, "depth-width", 1.0);
+  const int threads = set_threads(get(a, "threads", 2));
+  nn::DepthNet<float> net(dw);
+  bench::init_weights(net, 7);
+  net.set_training(true);
+  Rng rng(8);
+  Tensor4<float> x;
+  smooth_image(x, B, H, W, 0, rng);
+  nn::DepthNetCache<float> cache;
+  nn::AdamWOptions o;
+  o.lr = 1e-4;
+  nn::AdamW<float> opt(o);
+  Tensor4<float> d_out;
+  const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
+    nn::zero_grad<float>(net);
+    net.forward(x, cache);
+    d_out = cache.output(0);  // d(½|out₀|²)/d out₀
+    net.backward(x, {&d_out, nullptr, nullptr, nullptr}, nullptr, cache);
+    opt.step(net);
+  });
+  nlohmann::ordered_json extra;
+  extra["depth_width"] = dw;
+  report("depthnet-train", B, W, H, threads, ms, extra);
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -227,7 +350,11 @@ int main(int argc, char** argv) {
       "usage: coprou-bench posenet-infer [--width 832 --height 256] [--repeats 10] [--threads 2]\n"
       "       coprou-bench posenet-train [--batch 4 --width 416 --height 128] [--repeats 5] [--threads 2]\n"
       "       coprou-bench loss [--batch 4 --width 416 --height 128] [--preset coprou-official] [--scales 1]\n"
-      "                         [--repeats 5] [--threads 2]\n";
+      "                         [--inputs DIR] [--repeats 5] [--threads 2]\n"
+      "       coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]\n"
+      "                               [--preset coprou-paper] [--scales 3] [--repeats 5] [--threads 2]\n"
+      "       coprou-bench depthnet-train [--batch 12 --width 192 --height 64] [--depth-width 1] [--repeats 5]\n"
+      "                                   [--threads 2]\n";
   if (argc < 2 || std::string(argv[1]) == "--help") {
     std::cout << usage;
     return argc < 2 ? 1 : 0;
@@ -237,6 +364,8 @@ int main(int argc, char** argv) {
     if (cmd == "posenet-infer") return posenet_infer(argc, argv);
     if (cmd == "posenet-train") return posenet_train(argc, argv);
     if (cmd == "loss") return loss(argc, argv);
+    if (cmd == "train-step") return train_step(argc, argv);
+    if (cmd == "depthnet-train") return depthnet_train(argc, argv);
     fail("unknown subcommand '", cmd, "'");
   } catch (const std::exception& e) {
     std::cerr << "coprou-bench: error: " << e.what() << "\n";

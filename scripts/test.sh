@@ -6,7 +6,8 @@ cd "$(dirname "$0")/.."
 BUILD_DIR="${1:-build}"
 JOBS="${JOBS:-$(nproc)}"
 
-bash scripts/install_deps.sh
+# python3-torch: the PyTorch side of the benchmarks is tested against the parity data too
+bash scripts/install_deps.sh python3-torch python3-torchvision
 
 SHARED_ARG=()
 [ -n "${COPROU_SHARED_DIR:-}" ] && SHARED_ARG=("-DCOPROU_SHARED_DIR=${COPROU_SHARED_DIR}")

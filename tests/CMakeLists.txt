@@ -21,3 +21,11 @@ foreach(src ${COPROU_TEST_SOURCES})
   catch_discover_tests(${name} TEST_PREFIX "${name}:" DISCOVERY_TIMEOUT 60
                        PROPERTIES SKIP_RETURN_CODE 77)
 endforeach()
+
+# The PyTorch side of the benchmarks (bench/objective_torch.py, bench/train_step_torch.py) does the
+# same work as coprou: its objective reproduces the released code's values, its training step the
+# released step (parity/train-step-s7). Skipped (77) without python3-torch.
+add_test(NAME torch_objective COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/test_torch_objective.sh ${COPROU_SHARED_DIR})
+add_test(NAME torch_train_step
+         COMMAND sh -c "/usr/bin/python3 -c 'import torch, torchvision' 2>/dev/null || { echo 'SKIP: python3-torch / python3-torchvision not installed'; exit 77; }; [ -d '${COPROU_SHARED_DIR}/parity/train-step-s7' ] || { echo 'SKIP: ${COPROU_SHARED_DIR}/parity/train-step-s7 not found'; exit 77; }; exec /usr/bin/python3 ${PROJECT_SOURCE_DIR}/bench/train_step_torch.py check-parity ${COPROU_SHARED_DIR}/parity/train-step-s7 --threads 1")
+set_tests_properties(torch_objective torch_train_step PROPERTIES SKIP_RETURN_CODE 77)

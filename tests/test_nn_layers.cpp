@@ -191,6 +191,41 @@ TEST_CASE("Conv2d matches a direct convolution, reflection included", "[nn][conv
   }
 }
 
+TEST_CASE("Conv2d over chunks of the batch equals one item at a time", "[nn][conv]") {
+  Rng rng(41);
+  for (auto mode : {nn::Padding::zeros, nn::Padding::reflect})
+    for (Index k : {1, 3}) {
+      nn::Conv2d<double> conv(3, 4, k, k == 3 ? 2 : 1, k == 3 ? 1 : 0, true, mode);
+      fill_uniform(conv.weight.value, rng);
+      fill_uniform(conv.bias.value, rng);
+      Tensor4<double> x(5, 3, 7, 6);
+      fill_uniform(x, rng);
+      const Index KP = 3 * k * k * conv.out_size(7) * conv.out_size(6);
+      // chunks of 1 (per item), 2 (2 + 2 + 1) and 5 (the whole batch)
+      std::vector<std::vector<double>> runs;
+      for (Index items : {1, 2, 5}) {
+        conv.chunk_scalars = items * KP;
+        REQUIRE(conv.chunk_items(5, KP) == items);
+        nn::zero_grad<double>(conv);
+        nn::ConvScratch<double> scratch;
+        Tensor4<double> y, dx(dims_of(x));
+        dx.setZero();
+        conv.forward(x, y, scratch);
+        Tensor4<double> dy = y;
+        conv.backward(x, dy, &dx, scratch);
+        std::vector<double> out(y.data(), y.data() + y.size());
+        out.insert(out.end(), dx.data(), dx.data() + dx.size());
+        out.insert(out.end(), conv.weight.grad.data(), conv.weight.grad.data() + conv.weight.grad.size());
+        out.insert(out.end(), conv.bias.grad.data(), conv.bias.grad.data() + conv.bias.grad.size());
+        runs.push_back(out);
+      }
+      for (size_t r = 1; r < runs.size(); ++r) {
+        REQUIRE(runs[r].size() == runs[0].size());
+        for (size_t i = 0; i < runs[0].size(); ++i) CHECK(runs[r][i] == Approx(runs[0][i]).epsilon(1e-12).margin(1e-12));
+      }
+    }
+}
+
 TEST_CASE("backward accumulates and a wrong gradient fails the check", "[nn][conv]") {
   Rng rng(3);
   nn::Conv2d<double> conv(2, 2, 3, 1, 1, true);
@@ -567,9 +602,12 @@ TEST_CASE("one im2col scratch shared by convs of different sizes", "[nn][conv]")
   for (auto* conv : {&a, &b, &c}) nn::zero_grad<double>(*conv);
   run(shared, shared, shared, one);
   CHECK(own == one);
-  // Sized to the largest need: c's columns, 4·7·7 × 5·6.
+  // Sized to the largest need: c's columns for both batch items (one chunk), 4·7·7 × 2·5·6,
+  // and a's output for both items, 4 × 2·9·11.
   CHECK(shared.capacity() == std::max({s1.capacity(), s2.capacity(), s3.capacity()}));
-  CHECK(shared.capacity() == 4 * 7 * 7 * 5 * 6);
+  CHECK(shared.capacity() == 4 * 7 * 7 * 2 * 5 * 6);
+  CHECK(shared.output_capacity() == std::max({s1.output_capacity(), s2.output_capacity(), s3.output_capacity()}));
+  CHECK(shared.output_capacity() == 4 * 2 * 9 * 11);
   nn::ConvScratch<double> copy = shared;  // scratch is not state: a copy starts empty
   CHECK(copy.capacity() == 0);
 }

@@ -1,20 +1,29 @@
-// Conv2d as im2col + GEMM (Eigen::Map over the row-major buffers).
-//   forward:  cols_b = im2col(x_b)        // [Cin·k·k, Ho·Wo]
-//             y_b = W · cols_b + bias     // W viewed as [Cout, Cin·k·k]
-//   backward: dW += dy_b · cols_bᵀ,  dbias += Σ_{Ho·Wo} dy_b,  dx_b += col2im(Wᵀ · dy_b)
+// Conv2d as im2col + GEMM (Eigen::Map over the row-major buffers), over chunks of the batch:
+//   forward:  cols = im2col(x_b0 … x_b1)  // [Cin·k·k, n·Ho·Wo], item j in columns [j·P, (j+1)·P)
+//             Y = W · cols (+ bias)       // W viewed as [Cout, Cin·k·k]; Y scattered to y[b]
+//   backward: dY = dy_b0 … dy_b1 side by side, dW += dY · colsᵀ, dbias += Σ dY,
+//             dx_b += col2im(Wᵀ · dY) per item
+// A chunk holds as many batch items as fit in `chunk_scalars` column entries (at least one), so
+// layers with few output pixels (the deep stages, small images) run one GEMM with a long inner
+// dimension instead of B thin ones; large layers run one item at a time as before. The chunking
+// depends on the shapes only, never on the thread count.
 // Padding: zeros, or reflection (PyTorch's ReflectionPad2d: index −i ↦ i, n−1+i ↦ n−1−i).
 // Reflection along a dimension of size 1 is undefined in PyTorch (it raises); coprou defines it
 // as replication: every padded cell repeats the only cell (a 32-row DepthNet input gives a
 // 1-row layer4, which the decoder's reflection-padded 3×3 conv then reads).
-// Scratch: the im2col columns live in a ConvScratch owned by the network and shared by every
-// call of every conv in it (calls run one at a time); backward recomputes them from x, so a
-// Conv2d call keeps nothing for backward but its input, which the caller holds anyway.
-// Threads: im2col/col2im are split over input channels (static partition); the GEMM is Eigen's,
-// which uses OpenMP itself; its blocking may depend on the thread count, so float results can
-// differ in the last bits between thread counts (never between runs with the same count).
+// Scratch: the im2col columns (and, for chunks of several items, the GEMM's output) live in a
+// ConvScratch owned by the network and shared by every call of every conv in it (calls run one
+// at a time); backward recomputes the columns from x, so a Conv2d call keeps nothing for
+// backward but its input, which the caller holds anyway.
+// Threads: im2col/col2im are split over (item, input channel) (static partition); the GEMM is
+// Eigen's, which uses OpenMP itself; its blocking may depend on the thread count, so float
+// results can differ in the last bits between thread counts (never between runs with the same
+// count).
 #pragma once
 
+#include <algorithm>
 #include <string>
+#include <vector>
 
 #include <Eigen/Core>
 
@@ -35,10 +44,11 @@ using MatMap = Eigen::Map<RowMatrix<T>>;
 template <typename T>
 using ConstMatMap = Eigen::Map<const RowMatrix<T>>;
 
-/// The im2col buffer of a network: one [Cin·k·k, Ho·Wo] matrix of one batch item at a time,
-/// grown to the largest conv that used it and never shrunk (no allocation once every conv has
-/// run). Backward reuses it for Wᵀ·dy after dW is formed. Copying a ConvScratch copies nothing
-/// (scratch is not state): a copied network starts with an empty buffer.
+/// The im2col buffers of a network: the columns ([Cin·k·k, n·Ho·Wo] of one chunk of the batch)
+/// and the GEMM's output for chunks of several items, each grown to the largest conv that used it
+/// and never shrunk (no allocation once every conv has run). Backward reuses the columns for
+/// Wᵀ·dY after dW is formed. Copying a ConvScratch copies nothing (scratch is not state): a copied
+/// network starts with empty buffers.
 template <typename T>
 class ConvScratch {
  public:
@@ -46,19 +56,25 @@ class ConvScratch {
   ConvScratch(const ConvScratch&) {}
   ConvScratch& operator=(const ConvScratch&) { return *this; }
 
-  /// A rows×cols row-major view of the buffer (contents unspecified).
-  MatMap<T> matrix(Index rows, Index cols) {
-    if (rows * cols > buffer_.size()) {
-      buffer_.resize(0);  // free first: the peak is the new size, not old + new
-      buffer_.resize(rows * cols);
-    }
-    return MatMap<T>(buffer_.data(), rows, cols);
-  }
-  /// Scalars held (the largest rows·cols requested so far).
+  /// A rows×cols row-major view of the column buffer (contents unspecified).
+  MatMap<T> matrix(Index rows, Index cols) { return view(buffer_, rows, cols); }
+  /// A rows×cols row-major view of the output buffer (contents unspecified).
+  MatMap<T> output(Index rows, Index cols) { return view(output_, rows, cols); }
+  /// Scalars held by the column buffer (the largest rows·cols requested so far).
   Index capacity() const { return buffer_.size(); }
+  /// Scalars held by the output buffer.
+  Index output_capacity() const { return output_.size(); }
 
  private:
-  Eigen::Matrix<T, Eigen::Dynamic, 1> buffer_;
+  using Buffer = Eigen::Matrix<T, Eigen::Dynamic, 1>;
+  static MatMap<T> view(Buffer& b, Index rows, Index cols) {
+    if (rows * cols > b.size()) {
+      b.resize(0);  // free first: the peak is the new size, not old + new
+      b.resize(rows * cols);
+    }
+    return MatMap<T>(b.data(), rows, cols);
+  }
+  Buffer buffer_, output_;
 };
 
 /// The former name of a Conv2d call's "cache": it only ever held the im2col scratch.
@@ -92,6 +108,15 @@ class Conv2d {
   Index out_size(Index n) const { return (n + 2 * padding - kernel) / stride + 1; }
   bool is_pointwise() const { return kernel == 1 && stride == 1 && padding == 0; }
 
+  /// Column entries a chunk of batch items may fill (at least one whole item is always taken);
+  /// 4 Mi scalars by default. Results do not depend on it beyond float rounding.
+  Index chunk_scalars = Index(1) << 22;
+  /// Batch items per GEMM for a layer with K·P column entries per item.
+  Index chunk_items(Index B, Index KP) const {
+    const Index n = KP > 0 ? chunk_scalars / KP : B;
+    return n < 1 ? 1 : (n > B ? B : n);
+  }
+
   // x [B,Cin,H,W] → y [B,Cout,Ho,Wo]
   void forward(const Tensor4<T>& x, Tensor4<T>& y, ConvScratch<T>& scratch) const {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3);
@@ -104,17 +129,34 @@ class Conv2d {
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
     ensure_shape(y, {B, out_channels, Ho, Wo});
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
-    for (Index b = 0; b < B; ++b) {
-      MatMap<T> Y(y.data() + b * out_channels * P, out_channels, P);
-      if (is_pointwise()) {
-        Y.noalias() = Wm * ConstMatMap<T>(x.data() + b * in_channels * P, in_channels, P);
-      } else {
-        MatMap<T> cols = scratch.matrix(K, P);
-        im2col(x, b, cols.data());
-        Y.noalias() = Wm * cols;
+    const Index n = chunk_items(B, K * P);
+    for (Index b0 = 0; b0 < B; b0 += n) {
+      const Index m = std::min(n, B - b0);
+      if (m == 1) {
+        MatMap<T> Y(y.data() + b0 * out_channels * P, out_channels, P);
+        if (is_pointwise()) {
+          Y.noalias() = Wm * ConstMatMap<T>(x.data() + b0 * in_channels * P, in_channels, P);
+        } else {
+          MatMap<T> cols = scratch.matrix(K, P);
+          im2col(x, b0, 1, cols.data());
+          Y.noalias() = Wm * cols;
+        }
+        if (has_bias)
+          for (Index o = 0; o < out_channels; ++o) Y.row(o).array() += bias.value(o);
+        continue;
       }
-      if (has_bias)
-        for (Index o = 0; o < out_channels; ++o) Y.row(o).array() += bias.value(o);
+      MatMap<T> cols = scratch.matrix(K, m * P);
+      im2col(x, b0, m, cols.data());
+      MatMap<T> Y = scratch.output(out_channels, m * P);
+      Y.noalias() = Wm * cols;
+      // scatter item j's columns to y[b0 + j] (and add the bias)
+      parallel_items(m * out_channels, m * out_channels * P, [&](int64_t i) {
+        const Index j = i / out_channels, o = i % out_channels;
+        const T* src = Y.data() + o * m * P + j * P;
+        T* dst = y.data() + ((b0 + j) * out_channels + o) * P;
+        const T add = has_bias ? bias.value(o) : T(0);
+        for (Index p = 0; p < P; ++p) dst[p] = src[p] + add;
+      });
     }
   }
 
@@ -126,23 +168,44 @@ class Conv2d {
     if (dx) expect_shape(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     MatMap<T> dWm(weight.grad.data(), out_channels, K);
-    for (Index b = 0; b < B; ++b) {
-      ConstMatMap<T> dY(dy.data() + b * out_channels * P, out_channels, P);
-      if (has_bias) {
-        for (Index o = 0; o < out_channels; ++o) bias.grad(o) += dY.row(o).sum();
-      }
-      if (is_pointwise()) {
-        ConstMatMap<T> X(x.data() + b * in_channels * P, in_channels, P);
-        dWm.noalias() += dY * X.transpose();
-        if (dx) MatMap<T>(dx->data() + b * in_channels * P, in_channels, P).noalias() += Wm.transpose() * dY;
+    const Index n = chunk_items(B, K * P);
+    for (Index b0 = 0; b0 < B; b0 += n) {
+      const Index m = std::min(n, B - b0);
+      if (m == 1) {
+        ConstMatMap<T> dY(dy.data() + b0 * out_channels * P, out_channels, P);
+        if (has_bias)
+          for (Index o = 0; o < out_channels; ++o) bias.grad(o) += dY.row(o).sum();
+        if (is_pointwise()) {
+          ConstMatMap<T> X(x.data() + b0 * in_channels * P, in_channels, P);
+          dWm.noalias() += dY * X.transpose();
+          if (dx)
+            MatMap<T>(dx->data() + b0 * in_channels * P, in_channels, P).noalias() += Wm.transpose() * dY;
+          continue;
+        }
+        MatMap<T> cols = scratch.matrix(K, P);
+        im2col(x, b0, 1, cols.data());
+        dWm.noalias() += dY * cols.transpose();
+        if (dx) {
+          cols.noalias() = Wm.transpose() * dY;  // the columns are spent: reuse them for dcols
+          col2im_add(cols.data(), b0, 1, *dx);
+        }
         continue;
       }
-      MatMap<T> cols = scratch.matrix(K, P);
-      im2col(x, b, cols.data());
+      // gather dy[b0 + j] side by side
+      MatMap<T> dY = scratch.output(out_channels, m * P);
+      parallel_items(m * out_channels, m * out_channels * P, [&](int64_t i) {
+        const Index j = i / out_channels, o = i % out_channels;
+        const T* src = dy.data() + ((b0 + j) * out_channels + o) * P;
+        std::copy(src, src + P, dY.data() + o * m * P + j * P);
+      });
+      if (has_bias)
+        for (Index o = 0; o < out_channels; ++o) bias.grad(o) += dY.row(o).sum();
+      MatMap<T> cols = scratch.matrix(K, m * P);
+      im2col(x, b0, m, cols.data());
       dWm.noalias() += dY * cols.transpose();
       if (dx) {
         cols.noalias() = Wm.transpose() * dY;  // the columns are spent: reuse them for dcols
-        col2im_add(cols.data(), b, *dx);
+        col2im_add(cols.data(), b0, m, *dx);
       }
     }
   }
@@ -166,71 +229,89 @@ class Conv2d {
     if (lo > hi) lo = hi;
   }
 
-  // cols[(c·k + ki)·k + kj, oy·Wo + ox] = x[b, c, oy·s − p + ki, ox·s − p + kj]
-  void im2col(const Tensor4<T>& x, Index b, T* cols) const {
+  // Items b0 … b0+m−1 side by side, row length L = m·Ho·Wo:
+  // cols[(c·k + ki)·k + kj, j·Ho·Wo + oy·Wo + ox] = x[b0 + j, c, oy·s − p + ki, ox·s − p + kj]
+  void im2col(const Tensor4<T>& x, Index b0, Index m, T* cols) const {
     const Index H = x.dimension(2), W = x.dimension(3), Ho = out_size(H), Wo = out_size(W);
-    const Index k = kernel;
-    parallel_items(in_channels, in_channels * k * k * Ho * Wo, [&](int64_t c) {
-      const T* plane = x.data() + (b * in_channels + c) * H * W;
+    const Index k = kernel, P = Ho * Wo, L = m * P, s = stride, Wq = (W + s - 1) / s;
+    parallel_items(m * in_channels, m * in_channels * k * k * P, [&](int64_t i) {
+      const Index j = i / in_channels, c = i % in_channels;
+      const T* plane = x.data() + ((b0 + j) * in_channels + c) * H * W;
+      T* base = cols + c * k * k * L + j * P;  // row (c, 0, 0) of item j
+      // Strided kernels read every s-th cell: split each source row once into its s phases
+      // (phase q holds cells q, q + s, …) so that each tap copies a contiguous run.
+      T* phases = s > 1 ? phase_buffer(s * Wq) : nullptr;
       for (Index ki = 0; ki < k; ++ki)
-        for (Index kj = 0; kj < k; ++kj) {
-          T* row = cols + ((c * k + ki) * k + kj) * Ho * Wo;
-          for (Index oy = 0; oy < Ho; ++oy) {
-            const Index iy = source_index(oy * stride - padding + ki, H);
-            T* out = row + oy * Wo;
-            if (iy < 0) {
-              for (Index ox = 0; ox < Wo; ++ox) out[ox] = T(0);
-              continue;
+        for (Index oy = 0; oy < Ho; ++oy) {
+          const Index iy = source_index(oy * s - padding + ki, H);
+          if (iy < 0) {
+            for (Index kj = 0; kj < k; ++kj) std::fill_n(base + (ki * k + kj) * L + oy * Wo, Wo, T(0));
+            continue;
+          }
+          const T* src = plane + iy * W;
+          if (phases)
+            for (Index q = 0; q < s; ++q)
+              for (Index t = 0, n = (W - q + s - 1) / s; t < n; ++t) phases[q * Wq + t] = src[t * s + q];
+          for (Index kj = 0; kj < k; ++kj) {
+            T* out = base + (ki * k + kj) * L + oy * Wo;
+            Index lo, hi;  // output columns that read inside the row: a plain copy
+            valid_range(kj, W, Wo, lo, hi);
+            for (Index ox = 0; ox < lo; ++ox) out[ox] = border(src, ox, kj, W);
+            if (hi > lo) {
+              const Index first = lo * s - padding + kj;  // the source cell of column lo
+              const T* run = phases ? phases + (first % s) * Wq + first / s : src + first;
+              std::copy(run, run + (hi - lo), out + lo);
             }
-            const T* src = plane + iy * W;
-            if (pad_mode == Padding::zeros) {
-              // columns ox with 0 ≤ ox·s − p + kj < W copy, the others are zero padding
-              Index lo, hi;
-              valid_range(kj, W, Wo, lo, hi);
-              for (Index ox = 0; ox < lo; ++ox) out[ox] = T(0);
-              const T* s0 = src + lo * stride - padding + kj;
-              if (stride == 1)
-                for (Index ox = lo; ox < hi; ++ox) out[ox] = s0[ox - lo];
-              else
-                for (Index ox = lo; ox < hi; ++ox) out[ox] = s0[(ox - lo) * stride];
-              for (Index ox = hi; ox < Wo; ++ox) out[ox] = T(0);
-              continue;
-            }
-            for (Index ox = 0; ox < Wo; ++ox) out[ox] = src[source_index(ox * stride - padding + kj, W)];
+            for (Index ox = hi; ox < Wo; ++ox) out[ox] = border(src, ox, kj, W);
           }
         }
     });
   }
 
+  // A per-thread buffer of at least n scalars (grown, never shrunk: no allocation in steady state).
+  static T* phase_buffer(Index n) {
+    thread_local std::vector<T> buffer;
+    if (static_cast<Index>(buffer.size()) < n) buffer.resize(static_cast<size_t>(n));
+    return buffer.data();
+  }
+
   // The adjoint of im2col: every column entry adds into the input cell it was copied from.
-  void col2im_add(const T* dcols, Index b, Tensor4<T>& dx) const {
+  void col2im_add(const T* dcols, Index b0, Index m, Tensor4<T>& dx) const {
     const Index H = dx.dimension(2), W = dx.dimension(3), Ho = out_size(H), Wo = out_size(W);
-    const Index k = kernel;
-    // each channel writes only its own plane
-    parallel_items(in_channels, in_channels * k * k * Ho * Wo, [&](int64_t c) {
-      T* plane = dx.data() + (b * in_channels + c) * H * W;
+    const Index k = kernel, P = Ho * Wo, L = m * P;
+    // each (item, channel) writes only its own plane
+    parallel_items(m * in_channels, m * in_channels * k * k * P, [&](int64_t i) {
+      const Index j = i / in_channels, c = i % in_channels;
+      T* plane = dx.data() + ((b0 + j) * in_channels + c) * H * W;
       for (Index ki = 0; ki < k; ++ki)
         for (Index kj = 0; kj < k; ++kj) {
-          const T* row = dcols + ((c * k + ki) * k + kj) * Ho * Wo;
+          const T* row = dcols + ((c * k + ki) * k + kj) * L + j * P;
+          Index lo, hi;
+          valid_range(kj, W, Wo, lo, hi);
           for (Index oy = 0; oy < Ho; ++oy) {
             const Index iy = source_index(oy * stride - padding + ki, H);
             if (iy < 0) continue;
             T* dst = plane + iy * W;
             const T* in = row + oy * Wo;
-            if (pad_mode == Padding::zeros) {
-              Index lo, hi;
-              valid_range(kj, W, Wo, lo, hi);
+            if (hi > lo) {
               T* d0 = dst + lo * stride - padding + kj;
               if (stride == 1)
                 for (Index ox = lo; ox < hi; ++ox) d0[ox - lo] += in[ox];
               else
                 for (Index ox = lo; ox < hi; ++ox) d0[(ox - lo) * stride] += in[ox];
-              continue;
             }
-            for (Index ox = 0; ox < Wo; ++ox) dst[source_index(ox * stride - padding + kj, W)] += in[ox];
+            if (pad_mode == Padding::zeros) continue;
+            for (Index ox = 0; ox < lo; ++ox) dst[source_index(ox * stride - padding + kj, W)] += in[ox];
+            for (Index ox = hi; ox < Wo; ++ox) dst[source_index(ox * stride - padding + kj, W)] += in[ox];
           }
         }
     });
+  }
+
+  // The value of a padded cell of row `src` for output column ox (outside [lo, hi)).
+  T border(const T* src, Index ox, Index kj, Index W) const {
+    const Index ix = source_index(ox * stride - padding + kj, W);
+    return ix < 0 ? T(0) : src[ix];
   }
 };
 

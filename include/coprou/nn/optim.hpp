@@ -85,15 +85,17 @@ class AdamW {
       T* v = v_[k].data();
       T* value = r.value;
       const T* grad = r.grad;
+      // In T, as PyTorch computes for a tensor of that dtype (the scalars rounded to T once).
+      const T tb1 = T(b1), tb1c = T(1 - b1), tb2 = T(b2), tb2c = T(1 - b2), tdecay = T(decay);
+      const T tstep = T(step_size), tsqrt_bc2 = T(sqrt_bc2), teps = T(eps);
       parallel_range(r.size, [&](int64_t lo, int64_t hi) {
         for (int64_t i = lo; i < hi; ++i) {
-          const double g = grad[i];
-          const double mi = double(m[i]) * b1 + g * (1 - b1);
-          const double vi = double(v[i]) * b2 + g * g * (1 - b2);
-          m[i] = T(mi);
-          v[i] = T(vi);
-          const double theta = double(value[i]) * decay;
-          value[i] = T(theta - step_size * (double(m[i]) / (std::sqrt(double(v[i])) / sqrt_bc2 + eps)));
+          const T g = grad[i];
+          const T mi = m[i] * tb1 + g * tb1c;
+          const T vi = v[i] * tb2 + g * g * tb2c;
+          m[i] = mi;
+          v[i] = vi;
+          value[i] = value[i] * tdecay - tstep * (mi / (std::sqrt(vi) / tsqrt_bc2 + teps));
         }
       });
       ++k;

@@ -1,0 +1,103 @@
+#!/usr/bin/env python3
+"""Times coprou and PyTorch doing the same work, interleaved over several rounds, and prints the
+ratio PyTorch/coprou per round and its median (> 1: coprou is faster).
+
+  bench/compare.py BUILD_DIR [--threads 2] [--rounds 4] [--only NAME[,NAME...]] [--json FILE]
+
+Each round runs every benchmark once with coprou-bench and once with the PyTorch script, one
+after the other, so both see the same machine load; the load average is printed with each round.
+Every run is its own process (warm-up inside it, then the median of its repeats).
+"""
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+# name -> (coprou-bench arguments, PyTorch command after the interpreter)
+BENCHES = {
+    "train-step-demo": (["train-step", "--batch", "4", "--width", "104", "--height", "32", "--depth-width", "0.25",
+                         "--pose-width", "0.25", "--preset", "coprou-paper", "--scales", "3", "--repeats", "10"],
+                        ["train_step_torch.py", "train-step", "--batch", "4", "--width", "104", "--height", "32",
+                         "--depth-width", "0.25", "--pose-width", "0.25", "--preset", "coprou-paper", "--scales", "3",
+                         "--repeats", "10"]),
+    "train-step-416": (["train-step", "--batch", "4", "--width", "416", "--height", "128", "--depth-width", "1",
+                        "--pose-width", "1", "--preset", "coprou-official", "--scales", "1", "--repeats", "3"],
+                       ["train_step_torch.py", "train-step", "--batch", "4", "--width", "416", "--height", "128",
+                        "--depth-width", "1", "--pose-width", "1", "--preset", "coprou-official", "--scales", "1",
+                        "--repeats", "3"]),
+    "depthnet-train": (["depthnet-train", "--batch", "12", "--width", "192", "--height", "64", "--repeats", "5"],
+                       ["train_step_torch.py", "depthnet-train", "--batch", "12", "--width", "192", "--height", "64",
+                        "--repeats", "5"]),
+    "posenet-infer-832": (["posenet-infer", "--width", "832", "--height", "256", "--repeats", "10"],
+                          ["posenet_torch.py", "posenet-infer", "--width", "832", "--height", "256", "--repeats", "10"]),
+    "posenet-train-416": (["posenet-train", "--batch", "4", "--width", "416", "--height", "128", "--repeats", "5"],
+                          ["posenet_torch.py", "posenet-train", "--batch", "4", "--width", "416", "--height", "128",
+                           "--repeats", "5"]),
+    "loss-832": (["loss", "--batch", "4", "--width", "832", "--height", "256", "--preset", "coprou-official",
+                  "--repeats", "5"],
+                 ["objective_torch.py", "--batch", "4", "--width", "832", "--height", "256", "--preset",
+                  "coprou-official", "--repeats", "5"]),
+}
+
+
+def torch_python():
+    for py in [os.environ.get("PYTHON", "python3"), "/usr/bin/python3"]:
+        if subprocess.run([py, "-c", "import torch, torchvision"], capture_output=True).returncode == 0:
+            return py
+    return None
+
+
+def run_json(cmd):
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    if out.returncode != 0:
+        sys.exit("compare.py: %s failed:\n%s" % (" ".join(cmd), out.stderr.strip()))
+    lines = [l for l in out.stdout.splitlines() if l.strip().startswith("{")]
+    return json.loads(lines[-1])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("build")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--only", default="", help="comma-separated benchmark names: " + ", ".join(BENCHES))
+    ap.add_argument("--json", default="", help="also write every measurement to this file")
+    a = ap.parse_args()
+    names = [n for n in a.only.split(",") if n] or list(BENCHES)
+    for n in names:
+        if n not in BENCHES:
+            sys.exit("compare.py: unknown benchmark '%s' (known: %s)" % (n, ", ".join(BENCHES)))
+    bench = os.path.join(a.build, "bin", "coprou-bench")
+    if not os.access(bench, os.X_OK):
+        sys.exit("compare.py: %s not found (configure with -DCOPROU_BUILD_BENCHMARKS=ON)" % bench)
+    py = torch_python()
+    if py is None:
+        sys.exit("compare.py: no python3 with torch and torchvision (Debian: python3-torch python3-torchvision)")
+    threads = ["--threads", str(a.threads)]
+    records, ratios = [], {n: [] for n in names}
+    for r in range(a.rounds):
+        for n in names:
+            ours_args, torch_args = BENCHES[n]
+            load = os.getloadavg()[0]
+            ours = run_json([bench] + ours_args + threads)
+            theirs = run_json([py, os.path.join(HERE, torch_args[0])] + torch_args[1:] + threads)
+            ratio = theirs["median_ms"] / ours["median_ms"]
+            ratios[n].append(ratio)
+            print("round %d  %-18s coprou %9.1f ms  pytorch %9.1f ms  pytorch/coprou %5.2f  load %.2f"
+                  % (r + 1, n, ours["median_ms"], theirs["median_ms"], ratio, load), flush=True)
+            records.append({"round": r + 1, "bench": n, "load": load, "coprou": ours, "pytorch": theirs})
+    print("median over %d rounds, %d threads:" % (a.rounds, a.threads))
+    for n in names:
+        print("  %-18s pytorch/coprou %5.2f  (rounds: %s)" % (n, statistics.median(ratios[n]),
+                                                            " ".join("%.2f" % x for x in ratios[n])))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(records, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
