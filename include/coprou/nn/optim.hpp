@@ -19,6 +19,8 @@
 #include <string>
 #include <vector>
 
+#include <Eigen/Core>
+
 #include "coprou/core/error.hpp"
 #include "coprou/core/parallel.hpp"
 #include "coprou/nn/param.hpp"
@@ -83,21 +85,11 @@ class AdamW {
       const double decay = 1 - lr * wd_of(k);
       T* m = m_[k].data();
       T* v = v_[k].data();
+      // In T, as PyTorch computes for a tensor of that dtype (the scalars rounded to T once).
+      const Coefficients c{T(b1), T(1 - b1), T(b2), T(1 - b2), T(decay), T(step_size), T(sqrt_bc2), T(eps)};
       T* value = r.value;
       const T* grad = r.grad;
-      // In T, as PyTorch computes for a tensor of that dtype (the scalars rounded to T once).
-      const T tb1 = T(b1), tb1c = T(1 - b1), tb2 = T(b2), tb2c = T(1 - b2), tdecay = T(decay);
-      const T tstep = T(step_size), tsqrt_bc2 = T(sqrt_bc2), teps = T(eps);
-      parallel_range(r.size, [&](int64_t lo, int64_t hi) {
-        for (int64_t i = lo; i < hi; ++i) {
-          const T g = grad[i];
-          const T mi = m[i] * tb1 + g * tb1c;
-          const T vi = v[i] * tb2 + g * g * tb2c;
-          m[i] = mi;
-          v[i] = vi;
-          value[i] = value[i] * tdecay - tstep * (mi / (std::sqrt(vi) / tsqrt_bc2 + teps));
-        }
-      });
+      parallel_range(r.size, [=](int64_t lo, int64_t hi) { update(c, value + lo, m + lo, v + lo, grad + lo, hi - lo); });
       ++k;
     }));
     check(k == names_.size(), "AdamW: the module has ", k, " parameter tensors, the state ", names_.size());
@@ -128,6 +120,19 @@ class AdamW {
   }
 
  private:
+  struct Coefficients {
+    T b1, b1c, b2, b2c, decay, step, sqrt_bc2, eps;
+  };
+  // The update of n elements, as Eigen array expressions (vectorised, sqrt included).
+  static void update(const Coefficients c, T* value, T* m, T* v, const T* grad, int64_t n) {
+    using Array = Eigen::Array<T, Eigen::Dynamic, 1>;
+    Eigen::Map<Array> theta(value, n), mm(m, n), vv(v, n);
+    Eigen::Map<const Array> g(grad, n);
+    mm = mm * c.b1 + g * c.b1c;
+    vv = vv * c.b2 + g * g * c.b2c;
+    theta = theta * c.decay - c.step * (mm / (vv.sqrt() / c.sqrt_bc2 + c.eps));
+  }
+
   int group_index(const std::string& name) const {
     for (size_t g = 0; g < groups.size(); ++g)
       if (name.rfind(groups[g].prefix, 0) == 0) return static_cast<int>(g);
