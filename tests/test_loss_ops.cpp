@@ -53,6 +53,57 @@ TEST_CASE("SSIM of an image with itself is 1 (loss 0) and is symmetric", "[ssim]
   for (Index i = 0; i < out.size(); ++i) CHECK(out.data()[i] == Approx(out2.data()[i]));
 }
 
+TEST_CASE("SSIM's separable window sums equal the direct 3x3 windows, at every small size", "[ssim]") {
+  // The oracle: every window summed tap by tap, and its adjoint scattered tap by tap.
+  auto refl = [](Index i, Index n) { return i < 0 ? -i : (i >= n ? 2 * n - 2 - i : i); };
+  for (auto hw : std::vector<std::pair<Index, Index>>{{2, 2}, {2, 5}, {3, 3}, {4, 2}, {5, 4}, {6, 9}}) {
+    const Index H = hw.first, W = hw.second;
+    Tensor4<double> x = random_tensor(50 + H, 2, 2, H, W, -1, 1), y = random_tensor(60 + W, 2, 2, H, W, -1, 1);
+    Tensor4<double> d = random_tensor(70, 2, 2, H, W, -1, 1), out, gx(dims_of(x)), gy(dims_of(x));
+    gx.setZero();
+    gy.setZero();
+    SsimCache<double> c;
+    ssim_forward(x, y, SsimOptions{}, c, out);
+    ssim_backward(x, y, c, d, &gx, &gy);
+    const double C1 = 1e-4, C2 = 9e-4;
+    Tensor4<double> rgx(dims_of(x)), rgy(dims_of(x));
+    rgx.setZero();
+    rgy.setZero();
+    for (Index b = 0; b < 2; ++b)
+      for (Index ch = 0; ch < 2; ++ch)
+        for (Index r = 0; r < H; ++r)
+          for (Index q = 0; q < W; ++q) {
+            double sx = 0, sy = 0, sxx = 0, syy = 0, sxy = 0;
+            for (int dr = -1; dr <= 1; ++dr)
+              for (int dq = -1; dq <= 1; ++dq) {
+                const double a = x(b, ch, refl(r + dr, H), refl(q + dq, W)), v = y(b, ch, refl(r + dr, H), refl(q + dq, W));
+                sx += a, sy += v, sxx += a * a, syy += v * v, sxy += a * v;
+              }
+            const double mx = sx / 9, my = sy / 9, exx = sxx / 9, eyy = syy / 9, exy = sxy / 9;
+            const double A = 2 * mx * my + C1, Bn = 2 * (exy - mx * my) + C2, Cd = mx * mx + my * my + C1;
+            const double D = exx - mx * mx + eyy - my * my + C2, S = A * Bn / (Cd * D);
+            const double l = std::min(1.0, std::max(0.0, (1 - S) / 2));
+            CHECK(out(b, ch, r, q) == Approx(l).margin(1e-13));
+            if ((1 - S) / 2 < 0 || (1 - S) / 2 > 1) continue;
+            const double dS = -d(b, ch, r, q) / 2;
+            const double g_mx = dS * (2 * my * (Bn - A) / (Cd * D) - 2 * mx * S * (1 / Cd - 1 / D));
+            const double g_my = dS * (2 * mx * (Bn - A) / (Cd * D) - 2 * my * S * (1 / Cd - 1 / D));
+            const double g_e2 = dS * (-S / D), g_xy = dS * (2 * A / (Cd * D));
+            for (int dr = -1; dr <= 1; ++dr)
+              for (int dq = -1; dq <= 1; ++dq) {
+                const Index rr = refl(r + dr, H), qq = refl(q + dq, W);
+                rgx(b, ch, rr, qq) += (g_mx + 2 * x(b, ch, rr, qq) * g_e2 + y(b, ch, rr, qq) * g_xy) / 9;
+                rgy(b, ch, rr, qq) += (g_my + 2 * y(b, ch, rr, qq) * g_e2 + x(b, ch, rr, qq) * g_xy) / 9;
+              }
+          }
+    for (Index i = 0; i < gx.size(); ++i) {
+      INFO("H " << H << " W " << W << " i " << i);
+      CHECK(gx.data()[i] == Approx(rgx.data()[i]).margin(1e-12));
+      CHECK(gy.data()[i] == Approx(rgy.data()[i]).margin(1e-12));
+    }
+  }
+}
+
 TEST_CASE("SSIM gradient w.r.t. both images", "[ssim][gradcheck]") {
   Tensor4<double> x = random_tensor(3, 2, 2, 6, 7, -1, 1), y = random_tensor(4, 2, 2, 6, 7, -1, 1), out;
   SsimCache<double> c;

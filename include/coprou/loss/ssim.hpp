@@ -4,6 +4,9 @@
 //   ssim_loss = clamp((1 − S)/2, 0, 1).
 #pragma once
 
+#include <algorithm>
+#include <vector>
+
 #include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
 
@@ -26,7 +29,46 @@ namespace detail {
 inline Index reflect_index(Index i, Index n) { return i < 0 ? -i : (i >= n ? 2 * n - 2 - i : i); }
 }  // namespace detail
 
-/// out[b,c,y,x] = ssim_loss of x and y ([B,C,H,W], H, W ≥ 2).
+namespace detail {
+/// A per-thread scratch buffer of at least n scalars (grown, never shrunk).
+template <typename T>
+T* ssim_scratch(Index n) {
+  thread_local std::vector<T> buffer;
+  if (static_cast<Index>(buffer.size()) < n) buffer.resize(static_cast<size_t>(n));
+  return buffer.data();
+}
+
+/// out[q] = a[q−1] + a[q] + a[q+1] with reflection at both ends (n ≥ 2).
+template <typename T>
+void box3_row(const T* a, T* out, Index n) {
+  out[0] = a[1] + a[0] + a[1];
+  for (Index q = 1; q + 1 < n; ++q) out[q] = a[q - 1] + a[q] + a[q + 1];
+  out[n - 1] = a[n - 2] + a[n - 1] + a[n - 2];
+}
+
+/// The adjoint of box3_row, accumulated: every a[q] adds into the cells of its window (n ≥ 2).
+template <typename T>
+void box3_row_adjoint(const T* a, T* out, Index n) {
+  if (n < 4) {  // windows overlap both ends: scatter
+    for (Index q = 0; q < n; ++q) {
+      out[reflect_index(q - 1, n)] += a[q];
+      out[q] += a[q];
+      out[reflect_index(q + 1, n)] += a[q];
+    }
+    return;
+  }
+  // Cell i receives a[i−1] + a[i] + a[i+1] inside; at the ends the reflected taps of windows 0
+  // and n−1 land on cells 1 and n−2 (twice each), and cells 0, n−1 lose their outer neighbour.
+  out[0] += a[0] + a[1];
+  out[1] += a[0] + a[0] + a[1] + a[2];
+  for (Index q = 2; q + 2 < n; ++q) out[q] += a[q - 1] + a[q] + a[q + 1];
+  out[n - 2] += a[n - 3] + a[n - 2] + a[n - 1] + a[n - 1];
+  out[n - 1] += a[n - 2] + a[n - 1];
+}
+}  // namespace detail
+
+/// out[b,c,y,x] = ssim_loss of x and y ([B,C,H,W], H, W ≥ 2). The 3×3 window sums are separable:
+/// column sums over three reflected rows, then row sums over three reflected columns.
 template <typename T>
 void ssim_forward(const Tensor4<T>& x, const Tensor4<T>& y, const SsimOptions& opts, SsimCache<T>& cache,
                   Tensor4<T>& out) {
@@ -39,39 +81,48 @@ void ssim_forward(const Tensor4<T>& x, const Tensor4<T>& y, const SsimOptions& o
     ensure_shape(*t, dims);
   const T C1 = static_cast<T>(opts.C1), C2 = static_cast<T>(opts.C2), ninth = T(1) / T(9);
   parallel_for(B * C * H, [&](int64_t row) {
-    const Index bc = row / H, r = row % H, b = bc / C, c = bc % C;
-    const T* px = &x(b, c, 0, 0);
-    const T* py = &y(b, c, 0, 0);
+    const Index bc = row / H, r = row % H;
+    const Index r0 = detail::reflect_index(r - 1, H), r2 = detail::reflect_index(r + 1, H);
+    const T* px = x.data() + bc * H * W;
+    const T* py = y.data() + bc * H * W;
+    // column sums of x, y, x², y², xy over rows r−1, r, r+1, then their row sums
+    T* v = detail::ssim_scratch<T>(10 * W);
+    T *vx = v, *vy = v + W, *vxx = v + 2 * W, *vyy = v + 3 * W, *vxy = v + 4 * W;
+    const T *a0 = px + r0 * W, *a1 = px + r * W, *a2 = px + r2 * W;
+    const T *b0 = py + r0 * W, *b1 = py + r * W, *b2 = py + r2 * W;
     for (Index q = 0; q < W; ++q) {
-      T sx = 0, sy = 0, sxx = 0, syy = 0, sxy = 0;
-      for (int dr = -1; dr <= 1; ++dr) {
-        const Index rr = detail::reflect_index(r + dr, H);
-        for (int dq = -1; dq <= 1; ++dq) {
-          const Index qq = detail::reflect_index(q + dq, W);
-          const T a = px[rr * W + qq], v = py[rr * W + qq];
-          sx += a;
-          sy += v;
-          sxx += a * a;
-          syy += v * v;
-          sxy += a * v;
-        }
-      }
-      const T mx = sx * ninth, my = sy * ninth, exx = sxx * ninth, eyy = syy * ninth, exy = sxy * ninth;
-      const T vx = exx - mx * mx, vy = eyy - my * my, cxy = exy - mx * my;
-      const T S = ((T(2) * mx * my + C1) * (T(2) * cxy + C2)) / ((mx * mx + my * my + C1) * (vx + vy + C2));
-      cache.mu_x(b, c, r, q) = mx;
-      cache.mu_y(b, c, r, q) = my;
-      cache.e_xx(b, c, r, q) = exx;
-      cache.e_yy(b, c, r, q) = eyy;
-      cache.e_xy(b, c, r, q) = exy;
-      cache.ssim(b, c, r, q) = S;
+      vx[q] = a0[q] + a1[q] + a2[q];
+      vy[q] = b0[q] + b1[q] + b2[q];
+      vxx[q] = a0[q] * a0[q] + a1[q] * a1[q] + a2[q] * a2[q];
+      vyy[q] = b0[q] * b0[q] + b1[q] * b1[q] + b2[q] * b2[q];
+      vxy[q] = a0[q] * b0[q] + a1[q] * b1[q] + a2[q] * b2[q];
+    }
+    T* h = v + 5 * W;
+    for (int k = 0; k < 5; ++k) detail::box3_row(v + k * W, h + k * W, W);
+    const Index o = (bc * H + r) * W;
+    T *mu_x = cache.mu_x.data() + o, *mu_y = cache.mu_y.data() + o, *e_xx = cache.e_xx.data() + o;
+    T *e_yy = cache.e_yy.data() + o, *e_xy = cache.e_xy.data() + o, *ss = cache.ssim.data() + o;
+    T* lo = out.data() + o;
+    for (Index q = 0; q < W; ++q) {
+      const T mx = h[q] * ninth, my = h[W + q] * ninth, exx = h[2 * W + q] * ninth, eyy = h[3 * W + q] * ninth,
+              exy = h[4 * W + q] * ninth;
+      const T vx_ = exx - mx * mx, vy_ = eyy - my * my, cxy = exy - mx * my;
+      const T S = ((T(2) * mx * my + C1) * (T(2) * cxy + C2)) / ((mx * mx + my * my + C1) * (vx_ + vy_ + C2));
+      mu_x[q] = mx;
+      mu_y[q] = my;
+      e_xx[q] = exx;
+      e_yy[q] = eyy;
+      e_xy[q] = exy;
+      ss[q] = S;
       const T l = (T(1) - S) / T(2);
-      out(b, c, r, q) = l < T(0) ? T(0) : (l > T(1) ? T(1) : l);
+      lo[q] = l < T(0) ? T(0) : (l > T(1) ? T(1) : l);
     }
   });
 }
 
-/// Accumulates ∂L/∂x and ∂L/∂y (either may be null) from d_out = ∂L/∂ssim_loss.
+/// Accumulates ∂L/∂x and ∂L/∂y (either may be null) from d_out = ∂L/∂ssim_loss. Per plane: the
+/// gradients of the four window moments at every centre, pushed back through the adjoint of the
+/// separable window sums (rows, then columns), then applied per pixel.
 template <typename T>
 void ssim_backward(const Tensor4<T>& x, const Tensor4<T>& y, const SsimCache<T>& cache, const Tensor4<T>& d_out,
                    Tensor4<T>* d_x, Tensor4<T>* d_y) {
@@ -79,41 +130,64 @@ void ssim_backward(const Tensor4<T>& x, const Tensor4<T>& y, const SsimCache<T>&
   const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
   check_shape<T, 4>(d_out, dims, "ssim: d_out");
   const T C1 = static_cast<T>(cache.opts.C1), C2 = static_cast<T>(cache.opts.C2), ninth = T(1) / T(9);
-  // One (b, c) plane per task, so the scatter through the windows never races.
+  const Index N = H * W;
   parallel_for(B * C, [&](int64_t bc) {
-    const Index b = bc / C, c = bc % C;
-    const T* px = &x(b, c, 0, 0);
-    const T* py = &y(b, c, 0, 0);
-    T* gx = d_x ? &(*d_x)(b, c, 0, 0) : nullptr;
-    T* gy = d_y ? &(*d_y)(b, c, 0, 0) : nullptr;
-    for (Index r = 0; r < H; ++r)
-      for (Index q = 0; q < W; ++q) {
-        const T S = cache.ssim(b, c, r, q);
-        const T l = (T(1) - S) / T(2);
-        if (l < T(0) || l > T(1)) continue;  // clamp: no gradient outside [0, 1]
-        const T dS = -d_out(b, c, r, q) / T(2);
-        if (dS == T(0)) continue;
-        const T mx = cache.mu_x(b, c, r, q), my = cache.mu_y(b, c, r, q);
-        const T A = T(2) * mx * my + C1;
-        const T Bn = T(2) * (cache.e_xy(b, c, r, q) - mx * my) + C2;
-        const T Cd = mx * mx + my * my + C1;
-        const T D = cache.e_xx(b, c, r, q) - mx * mx + cache.e_yy(b, c, r, q) - my * my + C2;
-        const T CD = Cd * D;
-        // S = A·Bn/(Cd·D); σxy = Exy − μxμy, σx² = Exx − μx², σy² = Eyy − μy²
-        const T g_mx = dS * (T(2) * my * (Bn - A) / CD - T(2) * mx * S * (T(1) / Cd - T(1) / D));
-        const T g_my = dS * (T(2) * mx * (Bn - A) / CD - T(2) * my * S * (T(1) / Cd - T(1) / D));
-        const T g_exx = dS * (-S / D), g_eyy = g_exx;
-        const T g_exy = dS * (T(2) * A / CD);
-        for (int dr = -1; dr <= 1; ++dr) {
-          const Index rr = detail::reflect_index(r + dr, H);
-          for (int dq = -1; dq <= 1; ++dq) {
-            const Index k = rr * W + detail::reflect_index(q + dq, W);
-            // μ = Σ/9, E[x²] = Σx²/9, E[xy] = Σxy/9 over the window
-            if (gx) gx[k] += ninth * (g_mx + T(2) * px[k] * g_exx + py[k] * g_exy);
-            if (gy) gy[k] += ninth * (g_my + T(2) * py[k] * g_eyy + px[k] * g_exy);
-          }
+    const Index o = bc * N;
+    // g: ∂/∂μx, ∂/∂μy, ∂/∂E[x²] (= ∂/∂E[y²]), ∂/∂E[xy] at each centre; t: after the row adjoint
+    T* g = detail::ssim_scratch<T>(8 * N + 4 * W);
+    T* t = g + 4 * N;
+    T* acc = t + 4 * N;  // one row of the column adjoint, 4 moments
+    for (Index i = 0; i < N; ++i) {
+      const Index k = o + i;
+      const T S = cache.ssim.data()[k];
+      const T l = (T(1) - S) / T(2);
+      const T dS = (l < T(0) || l > T(1)) ? T(0) : -d_out.data()[k] / T(2);  // clamp: no gradient outside
+      const T mx = cache.mu_x.data()[k], my = cache.mu_y.data()[k];
+      const T A = T(2) * mx * my + C1;
+      const T Bn = T(2) * (cache.e_xy.data()[k] - mx * my) + C2;
+      const T Cd = mx * mx + my * my + C1;
+      const T D = cache.e_xx.data()[k] - mx * mx + cache.e_yy.data()[k] - my * my + C2;
+      const T CD = Cd * D;
+      // S = A·Bn/(Cd·D); σxy = Exy − μxμy, σx² = Exx − μx², σy² = Eyy − μy²
+      g[i] = dS * (T(2) * my * (Bn - A) / CD - T(2) * mx * S * (T(1) / Cd - T(1) / D));
+      g[N + i] = dS * (T(2) * mx * (Bn - A) / CD - T(2) * my * S * (T(1) / Cd - T(1) / D));
+      g[2 * N + i] = dS * (-S / D);
+      g[3 * N + i] = dS * (T(2) * A / CD);
+    }
+    std::fill_n(t, 4 * N, T(0));
+    for (int m = 0; m < 4; ++m)
+      for (Index r = 0; r < H; ++r) detail::box3_row_adjoint(g + m * N + r * W, t + m * N + r * W, W);
+    const T* px = x.data() + o;
+    const T* py = y.data() + o;
+    T* gx = d_x ? d_x->data() + o : nullptr;
+    T* gy = d_y ? d_y->data() + o : nullptr;
+    // column adjoint: row r receives the rows whose 3-row window holds it
+    for (Index r = 0; r < H; ++r) {
+      std::fill_n(acc, 4 * W, T(0));
+      for (Index rr = r - 2; rr <= r + 2; ++rr) {
+        if (rr < 0 || rr >= H) continue;
+        int hits = 0;  // how often row r is in the window of row rr (reflection may repeat it)
+        for (int dr = -1; dr <= 1; ++dr) hits += detail::reflect_index(rr + dr, H) == r;
+        if (!hits) continue;
+        for (int m = 0; m < 4; ++m) {
+          const T* src = t + m * N + rr * W;
+          T* dst = acc + m * W;
+          if (hits == 1)
+            for (Index q = 0; q < W; ++q) dst[q] += src[q];
+          else
+            for (Index q = 0; q < W; ++q) dst[q] += T(hits) * src[q];
         }
       }
+      const T *s_mx = acc, *s_my = acc + W, *s_e2 = acc + 2 * W, *s_xy = acc + 3 * W;
+      const Index k = r * W;
+      // μ = Σ/9, E[x²] = Σx²/9, E[xy] = Σxy/9 over the window
+      if (gx)
+        for (Index q = 0; q < W; ++q)
+          gx[k + q] += ninth * (s_mx[q] + T(2) * px[k + q] * s_e2[q] + py[k + q] * s_xy[q]);
+      if (gy)
+        for (Index q = 0; q < W; ++q)
+          gy[k + q] += ninth * (s_my[q] + T(2) * py[k + q] * s_e2[q] + px[k + q] * s_xy[q]);
+    }
   });
 }
 
