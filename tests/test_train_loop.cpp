@@ -1,5 +1,6 @@
 // The trainer end to end on a tiny synthetic dataset (seconds): the loss decreases, a run stopped
-// and resumed equals an uninterrupted run byte for byte, a checkpoint round-trips, and bad
+// and resumed equals an uninterrupted run byte for byte, 1 and 2 threads give the same bytes, a
+// checkpoint round-trips, and bad
 // configurations fail with one line naming the key while writing nothing.
 #include <catch2/catch.hpp>
 
@@ -103,6 +104,22 @@ TEST_CASE("train: a stopped and resumed run equals an uninterrupted one byte for
   CHECK(logged_totals(a + "/log.jsonl") == logged_totals(b + "/log.jsonl"));
   // the initial weights differ from the final ones (the run trained)
   CHECK(slurp(a + "/initial/posenet.safetensors") != slurp(a + "/final/posenet.safetensors"));
+}
+
+TEST_CASE("train: one thread and two threads give the same bytes", "[train][threads]") {
+  // The networks run concurrently with serial insides, the objective and AdamW reduce in a fixed
+  // order: the thread count changes the speed, not the result.
+  const std::string cfg = write_config("threads", tiny_config());
+  const std::string a = base_dir() + "/run_t1", b = base_dir() + "/run_t2";
+  REQUIRE(coprou_cmd("train --config '" + cfg + "' --out '" + a + "' --quiet --set threads=1").status == 0);
+  REQUIRE(coprou_cmd("train --config '" + cfg + "' --out '" + b + "' --quiet --set threads=2").status == 0);
+  for (const char* f : {"final/posenet.safetensors", "final/depthnet.safetensors"}) {
+    INFO(f);
+    const std::string x = slurp(a + "/" + f), y = slurp(b + "/" + f);
+    REQUIRE(!x.empty());
+    CHECK(x == y);
+  }
+  CHECK(logged_totals(a + "/log.jsonl") == logged_totals(b + "/log.jsonl"));
 }
 
 TEST_CASE("train: the loss decreases over a short run", "[train]") {

@@ -8,10 +8,21 @@
 //   6. the optimiser step (the caller's; `TrainStep::run` does 1–5)
 // Every buffer is owned here and reused, so after the first step a step allocates nothing that
 // scales with the image (the objective's small per-term vectors aside).
+// Threads: with two or more OpenMP threads and `concurrent_networks` on, the DepthNet calls
+// (2, and the DepthNet half of 5) run on one thread while the PoseNet calls run on another: the
+// networks share no state, and each runs its calls in the serial order with serial inner loops,
+// so the result does not depend on the thread count (1 thread runs the same code one network
+// after the other). The objective between them uses every thread. At the demo's sizes this is
+// what makes a second core pay off: the layers are too small to split.
 #pragma once
 
 #include <array>
+#include <exception>
 #include <vector>
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 
 #include "coprou/core/error.hpp"
 #include "coprou/core/tensor.hpp"
@@ -38,6 +49,9 @@ class TrainStep {
   /// output weights learn at the same speed under Adam whatever the scale (Adam is invariant to
   /// it per element); what shrinks is Σ's pull on the features it shares with the disparity.
   double sigma_grad_scale = 1.0;
+  /// Runs the DepthNet and the PoseNet on two threads at once (see the header; no effect with
+  /// one thread).
+  bool concurrent_networks = true;
   Objective<T>& objective() { return objective_; }
 
   /// Steps 1–5: forward, the objective, backward into the model's parameter gradients.
@@ -48,21 +62,26 @@ class TrainStep {
     nn::zero_grad<T>(model);
     model.set_training(true);
     frames_.resize(F);
-    for (size_t f = 0; f < F; ++f) {
-      Frame& fr = frames_[f];
-      fr.img = f == 0 ? in.tgt : in.refs[f - 1];
-      model.depth.forward(*fr.img, fr.cache);
-      nn::split_depth_sigma_forward(fr.cache.output(0), fr.depth, fr.sigma);
-    }
     pairs_.resize(2 * K);
-    for (size_t k = 0; k < K; ++k)
-      for (int dir = 0; dir < 2; ++dir) {
-        Pair& p = pairs_[2 * k + dir];
-        const Tensor4<T>& a = dir == 0 ? *in.tgt : *in.refs[k];
-        const Tensor4<T>& b = dir == 0 ? *in.refs[k] : *in.tgt;
-        nn::concat_channels_forward(a, b, p.input);
-        model.pose.forward(p.input, p.cache);
+    auto depth_forward = [&] {
+      for (size_t f = 0; f < F; ++f) {
+        Frame& fr = frames_[f];
+        fr.img = f == 0 ? in.tgt : in.refs[f - 1];
+        model.depth.forward(*fr.img, fr.cache);
+        nn::split_depth_sigma_forward(fr.cache.output(0), fr.depth, fr.sigma);
       }
+    };
+    auto pose_forward = [&] {
+      for (size_t k = 0; k < K; ++k)
+        for (int dir = 0; dir < 2; ++dir) {
+          Pair& p = pairs_[2 * k + dir];
+          const Tensor4<T>& a = dir == 0 ? *in.tgt : *in.refs[k];
+          const Tensor4<T>& b = dir == 0 ? *in.refs[k] : *in.tgt;
+          nn::concat_channels_forward(a, b, p.input);
+          model.pose.forward(p.input, p.cache);
+        }
+    };
+    both(depth_forward, pose_forward);
     ObjectiveInputs<T> oi;
     oi.tgt_img = in.tgt;
     oi.intrinsics = in.intrinsics;
@@ -93,17 +112,22 @@ class TrainStep {
     }
     objective_.backward(og);
     const bool with_sigma = objective_.config().uses_sigma();
-    for (size_t f = 0; f < F; ++f) {
-      Frame& fr = frames_[f];
-      resize_zero(d_out_, dims_of(fr.cache.output(0)));
-      if (with_sigma && sigma_grad_scale != 1.0) {
-        T* ds = fr.d_sigma.data();
-        for (Index i = 0; i < fr.d_sigma.size(); ++i) ds[i] *= T(sigma_grad_scale);
+    auto depth_backward = [&] {
+      for (size_t f = 0; f < F; ++f) {
+        Frame& fr = frames_[f];
+        resize_zero(d_out_, dims_of(fr.cache.output(0)));
+        if (with_sigma && sigma_grad_scale != 1.0) {
+          T* ds = fr.d_sigma.data();
+          for (Index i = 0; i < fr.d_sigma.size(); ++i) ds[i] *= T(sigma_grad_scale);
+        }
+        nn::split_depth_sigma_backward(fr.depth, &fr.d_depth, with_sigma ? &fr.d_sigma : nullptr, d_out_);
+        model.depth.backward(*fr.img, {&d_out_, nullptr, nullptr, nullptr}, nullptr, fr.cache);
       }
-      nn::split_depth_sigma_backward(fr.depth, &fr.d_depth, with_sigma ? &fr.d_sigma : nullptr, d_out_);
-      model.depth.backward(*fr.img, {&d_out_, nullptr, nullptr, nullptr}, nullptr, fr.cache);
-    }
-    for (auto& p : pairs_) model.pose.backward(p.input, p.d_pose, nullptr, p.cache);
+    };
+    auto pose_backward = [&] {
+      for (auto& p : pairs_) model.pose.backward(p.input, p.d_pose, nullptr, p.cache);
+    };
+    both(depth_backward, pose_backward);
     return v;
   }
 
@@ -114,6 +138,36 @@ class TrainStep {
   const Tensor2<T>& pose(size_t k, bool inverse) const { return pairs_.at(2 * k + (inverse ? 1 : 0)).cache.pose; }
 
  private:
+  // a() and b() at once on two threads when there are two and concurrency is on, else in turn.
+  // Inside either, the parallel loops and Eigen's GEMM see a running parallel region and stay serial.
+  template <typename A, typename B>
+  void both(A&& a, B&& b) {
+#ifdef _OPENMP
+    if (concurrent_networks && omp_get_max_threads() >= 2 && !omp_in_parallel()) {
+      std::exception_ptr error[2];  // an exception may not leave the parallel region
+#pragma omp parallel num_threads(2)
+      {
+        const int i = omp_get_thread_num();
+        try {
+          if (i == 0) {
+            a();
+            if (omp_get_num_threads() < 2) b();  // the runtime gave one thread
+          } else if (i == 1) {
+            b();
+          }
+        } catch (...) {
+          error[i] = std::current_exception();
+        }
+      }
+      for (auto& e : error)
+        if (e) std::rethrow_exception(e);
+      return;
+    }
+#endif
+    a();
+    b();
+  }
+
   struct Frame {
     const Tensor4<T>* img = nullptr;
     nn::DepthNetCache<T> cache;
