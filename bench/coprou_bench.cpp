@@ -52,30 +52,12 @@ std::map<std::string, std::string> parse(int argc, char** argv, const std::vecto
   return bench::parse_options(argc, argv, 2, keys, std::string("coprou-bench ") + argv[1]);
 }
 long get(const std::map<std::string, std::string>& m, const std::string& k, long fallback) {
-  auto it = m.find(k);
-  if (it == m.end()) return fallback;
-  size_t used = 0;
-  long v = 0;
-  try {
-    v = std::stol(it->second, &used);
-  } catch (...) {
-    used = 0;
-  }
-  if (used != it->second.size() || v <= 0) fail("coprou-bench: --", k, " expects a positive integer");
-  return v;
+  const double v = bench::number(m, k, double(fallback));
+  if (v != std::floor(v)) fail("--", k, " expects a positive integer");
+  return static_cast<long>(v);
 }
 double get_real(const std::map<std::string, std::string>& m, const std::string& k, double fallback) {
-  auto it = m.find(k);
-  if (it == m.end()) return fallback;
-  size_t used = 0;
-  double v = 0;
-  try {
-    v = std::stod(it->second, &used);
-  } catch (...) {
-    used = 0;
-  }
-  if (used != it->second.size() || !(v > 0)) fail("coprou-bench: --", k, " expects a positive number");
-  return v;
+  return bench::number(m, k, fallback);
 }
 
 // Smooth images in the normalised range, shifted per frame: realistic masks and sample positions.
@@ -86,17 +68,6 @@ void smooth_image(Tensor4<float>& t, Index B, Index H, Index W, double shift, Rn
       for (Index y = 0; y < H; ++y)
         for (Index x = 0; x < W; ++x)
           t(b, c, y, x) = float(std::sin(0.11 * (x + shift) + c) * std::cos(0.07 * y) + 0.1 * rng.uniform(-1, 1));
-}
-// fx = fy = 0.58·W, principal point at the centre.
-void bench_intrinsics(Tensor3<float>& K, Index B, Index H, Index W) {
-  K.resize(B, 3, 3);
-  K.setZero();
-  for (Index b = 0; b < B; ++b) {
-    K(b, 0, 0) = K(b, 1, 1) = float(0.58 * W);
-    K(b, 0, 2) = float(0.5 * W);
-    K(b, 1, 2) = float(0.5 * H);
-    K(b, 2, 2) = 1;
-  }
 }
 
 template <typename Fn>
@@ -173,9 +144,7 @@ int posenet_train(int argc, char** argv) {
   Rng rng(3);
   for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-2, 2));
   nn::PoseNetCache<float> cache;
-  nn::AdamWOptions o;
-  o.lr = 1e-4;
-  nn::AdamW<float> opt(o);
+  nn::AdamW<float> opt = bench::adamw();
   Tensor2<float> d_pose;
   const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
     nn::zero_grad<float>(net);
@@ -227,7 +196,7 @@ int loss(int argc, char** argv) {
     smooth_image(tgt, B, H, W, 0, rng);
     map(depth, 30, 3);
     map(sigma, 0.2, 0.6);
-    bench_intrinsics(K, B, H, W);
+    bench::intrinsics(K, B, H, W);
     for (int k = 0; k < 2; ++k) {
       smooth_image(ref[k], B, H, W, k == 0 ? -2.0 : 2.0, rng);
       map(ref_depth[k], 30, 3);
@@ -292,15 +261,13 @@ int train_step(int argc, char** argv) {
   smooth_image(refs[0], B, H, W, -2, rng);
   smooth_image(refs[1], B, H, W, 2, rng);
   Tensor3<float> K;
-  bench_intrinsics(K, B, H, W);
+  bench::intrinsics(K, B, H, W);
   train::StepInputs<float> in;
   in.tgt = &tgt;
   in.refs = {&refs[0], &refs[1]};
   in.intrinsics = &K;
   train::TrainStep<float> step(cfg);
-  nn::AdamWOptions o;
-  o.lr = 1e-4;
-  nn::AdamW<float> opt(o);
+  nn::AdamW<float> opt = bench::adamw();
   const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
     step.run(model, in);
     opt.step(model);
@@ -326,9 +293,7 @@ int depthnet_train(int argc, char** argv) {
   Tensor4<float> x;
   smooth_image(x, B, H, W, 0, rng);
   nn::DepthNetCache<float> cache;
-  nn::AdamWOptions o;
-  o.lr = 1e-4;
-  nn::AdamW<float> opt(o);
+  nn::AdamW<float> opt = bench::adamw();
   Tensor4<float> d_out;
   const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
     nn::zero_grad<float>(net);

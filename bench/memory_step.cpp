@@ -94,18 +94,7 @@ std::map<std::string, std::string> parse(int argc, char** argv, const std::vecto
   return bench::parse_options(argc, argv, 1, keys, "coprou-memory-step");
 }
 double get(const std::map<std::string, std::string>& m, const std::string& k, double fallback, bool zero_ok = false) {
-  auto it = m.find(k);
-  if (it == m.end()) return fallback;
-  size_t used = 0;
-  double v = 0;
-  try {
-    v = std::stod(it->second, &used);
-  } catch (...) {
-    used = 0;
-  }
-  if (used != it->second.size() || v < 0 || (v == 0 && !zero_ok))
-    fail("coprou-memory-step: --", k, " expects a positive number");
-  return v;
+  return bench::number(m, k, fallback, zero_ok);
 }
 
 /// A field of /proc/self/status in MiB (VmHWM, VmRSS), or −1 where there is none.
@@ -164,14 +153,8 @@ int run(int argc, char** argv) {
                 pair[j].data() + b * 2 * n + n);
     }
   }
-  Tensor3<float> K(B, 3, 3);
-  K.setZero();
-  for (Index b = 0; b < B; ++b) {
-    K(b, 0, 0) = K(b, 1, 1) = float(0.58 * W);
-    K(b, 0, 2) = float(0.5 * W);
-    K(b, 1, 2) = float(0.5 * H);
-    K(b, 2, 2) = 1;
-  }
+  Tensor3<float> K;
+  bench::intrinsics(K, B, H, W);
 
   std::array<nn::DepthNetCache<float>, 3> depth_cache;
   std::array<nn::PoseNetCache<float>, 4> pose_cache;

@@ -5,8 +5,9 @@ on CPU with a fixed thread count. Prints one JSON object with peak_rss_mib.
   memory_torch.py [--width 416 --height 128] [--batch 4] [--threads 2] [--steps 2]
 
 The step, in float32 with full-width networks in training mode:
-  DepthNet (torchvision resnet18 encoder + the Monodepth2 DepthDecoder with 2 output channels,
-  nearest upsampling to the skip's size, SPEC section 4) forward on 3 frames;
+  DepthNet (bench/train_step_torch.py's networks at width 1: the torchvision resnet18
+  architecture + the Monodepth2 DepthDecoder with 2 output channels, nearest upsampling to the
+  skip's size, SPEC section 4) forward on 3 frames;
   PoseNet (resnet18 with a 6-channel stem + the PoseNet decoder of SPEC section 4) forward on
   the 4 pairs (t, t-1), (t-1, t), (t, t+1), (t+1, t);
   one backward of everything with fixed random gradients of the scale-0 outputs and the poses
@@ -20,10 +21,13 @@ import json
 import resource
 import time
 
+import os
+import sys
+
 import torch
-import torch.nn as nn
-import torch.nn.functional as F
-import torchvision
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from train_step_torch import DepthNet, PoseNet  # noqa: E402  (width 1: torchvision's resnet18)
 
 
 def rss_mib():
@@ -32,99 +36,6 @@ def rss_mib():
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
     return -1.0
-
-
-class Encoder(nn.Module):
-    """torchvision resnet18; features [stem, layer1, layer2, layer3, layer4] (Monodepth2)."""
-
-    def __init__(self, in_channels):
-        super().__init__()
-        e = torchvision.models.resnet18(weights=None)
-        if in_channels != 3:
-            e.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
-        e.fc = nn.Identity()
-        self.e = e
-
-    def forward(self, x):
-        e = self.e
-        f0 = e.relu(e.bn1(e.conv1(x)))
-        f1 = e.layer1(e.maxpool(f0))
-        f2 = e.layer2(f1)
-        f3 = e.layer3(f2)
-        f4 = e.layer4(f3)
-        return [f0, f1, f2, f3, f4]
-
-
-class Conv3x3(nn.Module):
-    def __init__(self, cin, cout):
-        super().__init__()
-        self.pad = nn.ReflectionPad2d(1)
-        self.conv = nn.Conv2d(cin, cout, 3)
-
-    def forward(self, x):
-        return self.conv(self.pad(x))
-
-
-class ConvBlock(nn.Module):
-    def __init__(self, cin, cout):
-        super().__init__()
-        self.conv = Conv3x3(cin, cout)
-        self.nonlin = nn.ELU(inplace=True)
-
-    def forward(self, x):
-        return self.nonlin(self.conv(x))
-
-
-class DepthDecoder(nn.Module):
-    """Monodepth2's DepthDecoder (as in SC-Depth's DispResNet), 2 output channels, scales 0-3,
-    nearest upsampling to the size of the skip it is concatenated with (the input size at 0)."""
-
-    def __init__(self, enc_ch=(64, 64, 128, 256, 512), dec_ch=(16, 32, 64, 128, 256), outputs=2):
-        super().__init__()
-        self.up = nn.ModuleList()
-        for i in range(4, -1, -1):
-            cin = enc_ch[4] if i == 4 else dec_ch[i + 1]
-            cskip = enc_ch[i - 1] if i > 0 else 0
-            self.up.append(nn.ModuleList([ConvBlock(cin, dec_ch[i]), ConvBlock(dec_ch[i] + cskip, dec_ch[i])]))
-        self.disp = nn.ModuleList([Conv3x3(dec_ch[s], outputs) for s in range(4)])
-
-    def forward(self, feats, size):
-        x = feats[4]
-        out = {}
-        for n, i in enumerate(range(4, -1, -1)):
-            x = self.up[n][0](x)
-            target = feats[i - 1].shape[2:] if i > 0 else size
-            x = F.interpolate(x, size=tuple(target), mode="nearest")
-            if i > 0:
-                x = torch.cat([x, feats[i - 1]], 1)
-            x = self.up[n][1](x)
-            if i < 4:
-                out[i] = torch.sigmoid(self.disp[i](x))
-        return out
-
-
-class DepthNet(nn.Module):
-    def __init__(self):
-        super().__init__()
-        self.encoder = Encoder(3)
-        self.decoder = DepthDecoder()
-
-    def forward(self, x):
-        return self.decoder(self.encoder(x), x.shape[2:])
-
-
-class PoseNet(nn.Module):
-    def __init__(self):
-        super().__init__()
-        self.encoder = Encoder(6)
-        self.dec = nn.Sequential(
-            nn.Conv2d(512, 256, 1), nn.ReLU(),
-            nn.Conv2d(256, 256, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(256, 256, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(256, 6, 1))
-
-    def forward(self, x):
-        return 0.01 * self.dec(self.encoder(x)[4]).mean(3).mean(2)
 
 
 def main():
@@ -138,9 +49,9 @@ def main():
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     B, H, W = a.batch, a.height, a.width
-    depth_net, pose_net = DepthNet().train(), PoseNet().train()
+    depth_net, pose_net = DepthNet(1.0).train(), PoseNet(1.0).train()
     frames = [torch.rand(B, 3, H, W) * 4 - 2 for _ in range(3)]
-    pairs = [torch.cat([frames[i], frames[j]], 1) for i, j in ((0, 1), (1, 0), (0, 2), (2, 0))]
+    pairs = [(frames[i], frames[j]) for i, j in ((0, 1), (1, 0), (0, 2), (2, 0))]
     d_out = [torch.rand(B, 2, H, W) * 2e-3 - 1e-3 for _ in range(3)]
     d_pose = [torch.rand(B, 6) * 2 - 1 for _ in range(4)]
     rss_before = rss_mib()
@@ -152,7 +63,7 @@ def main():
                 if q.grad is not None:
                     q.grad.zero_()
         outs = [depth_net(f)[0] for f in frames]
-        poses = [pose_net(x) for x in pairs]
+        poses = [pose_net(x, y) for x, y in pairs]
         torch.autograd.backward(outs + poses, d_out + d_pose)
         del outs, poses
         step_ms.append(round((time.perf_counter() - t0) * 1000.0))

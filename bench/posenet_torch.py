@@ -7,6 +7,8 @@ JSON object with median_ms, like coprou-bench.
   posenet_torch.py posenet-train [--batch 4 --width 416 --height 128] [--repeats 5] [--threads 2]
 """
 import argparse
+import os
+import sys
 import json
 import statistics
 import time
@@ -14,6 +16,9 @@ import time
 import torch
 import torch.nn as nn
 import torchvision
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from objective_torch import timed  # noqa: E402
 
 
 class PoseNet(nn.Module):
@@ -33,17 +38,6 @@ class PoseNet(nn.Module):
         x = e.maxpool(e.relu(e.bn1(e.conv1(x))))
         x = e.layer4(e.layer3(e.layer2(e.layer1(x))))
         return 0.01 * self.dec(x).mean(3).mean(2)
-
-
-def timed(fn, warmup, repeats):
-    for _ in range(warmup):
-        fn()
-    ms = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ms.append((time.perf_counter() - t0) * 1000.0)
-    return ms
 
 
 def main():
