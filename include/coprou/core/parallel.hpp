@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <exception>
 
 #ifdef _OPENMP
 #include <omp.h>
@@ -20,12 +21,28 @@ inline int max_threads() {
 }
 
 /// Runs fn(i) for i in [0, n). Iterations must be independent (they write disjoint outputs).
+/// Inside a running parallel region the loop runs serially (nested regions are not opened). An
+/// exception thrown by fn is rethrown here once the loop has finished (it may not leave the
+/// region); when several are thrown, the one of the lowest index wins.
 template <typename Fn>
 void parallel_for(int64_t n, Fn&& fn, int64_t min_parallel = 2) {
 #ifdef _OPENMP
   if (n >= min_parallel && omp_get_max_threads() > 1 && !omp_in_parallel()) {
+    std::exception_ptr error;
+    int64_t error_index = n;
 #pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < n; ++i) fn(i);
+    for (int64_t i = 0; i < n; ++i) {
+      try {
+        fn(i);
+      } catch (...) {
+#pragma omp critical(coprou_parallel_for_error)
+        if (i < error_index) {
+          error_index = i;
+          error = std::current_exception();
+        }
+      }
+    }
+    if (error) std::rethrow_exception(error);
     return;
   }
 #endif

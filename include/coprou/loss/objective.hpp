@@ -6,6 +6,9 @@
 // With `scales` = S > 1 the same objective also runs on S − 1 coarser levels of an image pyramid
 // (loss/pyramid.hpp) and every value is the mean over the levels; the terms and smoothness
 // reported in LossValues are those of the finest level.
+// Threads: the pairwise terms of a level run one per thread (each with serial inner loops), and
+// in backward each term writes gradients of its own that are then added to the caller's term by
+// term in a fixed order, so the values do not depend on the thread count.
 //
 //   coprou::Objective<double> objective(coprou::LossConfig::preset_config("coprou-official"));
 //   coprou::LossValues v = objective.forward(inputs);   // inputs must outlive backward()
@@ -162,7 +165,7 @@ class Objective {
     term_inputs_.resize(2 * K);
     smooth_.resize(K + 1);
     LossValues v;
-    for (size_t k = 0; k < K; ++k) {
+    for (size_t k = 0; k < K; ++k)
       for (int dir = 0; dir < 2; ++dir) {
         PairwiseInputs<T>& p = term_inputs_[2 * k + dir];
         const bool fwd = dir == 0;
@@ -174,14 +177,19 @@ class Objective {
         p.ref_sigma = fwd ? sigma_at(in, k) : in.tgt_sigma;
         p.pose = fwd ? in.poses[k] : in.poses_inv[k];
         p.intrinsics = in.intrinsics;
-        TermReport t;
-        t.ref = static_cast<int>(k);
-        t.forward = fwd;
-        t.stats = terms_[2 * k + dir].forward(cfg_, p);
-        v.photometric += t.stats.photometric;
-        v.geometry += t.stats.geometry;
-        v.terms.push_back(t);
       }
+    // The terms are independent: one per thread (their inner loops then run serially, with the
+    // same fixed-order sums, so the values do not depend on the thread count).
+    std::vector<PairwiseStats> stats(2 * K);
+    parallel_for(static_cast<int64_t>(2 * K), [&](int64_t i) { stats[size_t(i)] = terms_[size_t(i)].forward(cfg_, term_inputs_[size_t(i)]); });
+    for (size_t i = 0; i < 2 * K; ++i) {
+      TermReport t;
+      t.ref = static_cast<int>(i / 2);
+      t.forward = i % 2 == 0;
+      t.stats = stats[i];
+      v.photometric += t.stats.photometric;
+      v.geometry += t.stats.geometry;
+      v.terms.push_back(t);
     }
     v.smoothness_terms.push_back(smoothness_forward(*in.tgt_depth, *in.tgt_img, smooth_[0], cfg_.smooth_eps));
     for (size_t k = 0; k < K; ++k)
@@ -195,18 +203,57 @@ class Objective {
   void backward_level(const ObjectiveGrads<T>& g, double d_total) {
     const size_t K = in_.ref_imgs.size();
     check(!terms_.empty() || K == 0, "Objective::backward called before forward");
+    // Each term into gradients of its own (one term per thread), then added to g term by term in
+    // a fixed order: the same sums whatever the thread count.
+    std::vector<PairwiseGrads<T>> dest(2 * K);
+    term_grads_.resize(2 * K);
     for (size_t k = 0; k < K; ++k)
       for (int dir = 0; dir < 2; ++dir) {
         const bool fwd = dir == 0;
-        PairwiseGrads<T> pg;
+        PairwiseGrads<T>& pg = dest[2 * k + dir];
         pg.tgt_depth = fwd ? g.tgt_depth : at(g.ref_depths, k);
         pg.ref_depth = fwd ? at(g.ref_depths, k) : g.tgt_depth;
         pg.tgt_sigma = fwd ? g.tgt_sigma : at(g.ref_sigmas, k);
         pg.ref_sigma = fwd ? at(g.ref_sigmas, k) : g.tgt_sigma;
         pg.pose = fwd ? at(g.poses, k) : at(g.poses_inv, k);
         if (!cfg_.uses_sigma()) pg.tgt_sigma = pg.ref_sigma = nullptr;
-        terms_[2 * k + dir].backward(cfg_, term_inputs_[2 * k + dir], d_total * cfg_.w_photo, d_total * cfg_.w_geo, pg);
       }
+    parallel_for(static_cast<int64_t>(2 * K), [&](int64_t i) {
+      TermGrads& own = term_grads_[size_t(i)];
+      const PairwiseGrads<T>& to = dest[size_t(i)];
+      PairwiseGrads<T> pg;
+      auto bind4 = [](Tensor4<T>* target, Tensor4<T>& mine) -> Tensor4<T>* {
+        if (!target) return nullptr;
+        resize_zero(mine, dims_of(*target));
+        return &mine;
+      };
+      pg.tgt_depth = bind4(to.tgt_depth, own.tgt_depth);
+      pg.ref_depth = bind4(to.ref_depth, own.ref_depth);
+      pg.tgt_sigma = bind4(to.tgt_sigma, own.tgt_sigma);
+      pg.ref_sigma = bind4(to.ref_sigma, own.ref_sigma);
+      if (to.pose) {
+        resize_zero(own.pose, dims_of(*to.pose));
+        pg.pose = &own.pose;
+      }
+      terms_[size_t(i)].backward(cfg_, term_inputs_[size_t(i)], d_total * cfg_.w_photo, d_total * cfg_.w_geo, pg);
+    });
+    auto add = [](const Tensor4<T>& from, Tensor4<T>* to) {
+      if (!to) return;
+      const T* a = from.data();
+      T* b = to->data();
+      parallel_range(to->size(), [&](int64_t lo, int64_t hi) {
+        for (int64_t j = lo; j < hi; ++j) b[j] += a[j];
+      });
+    };
+    for (size_t i = 0; i < 2 * K; ++i) {
+      const TermGrads& own = term_grads_[i];
+      add(own.tgt_depth, dest[i].tgt_depth);
+      add(own.ref_depth, dest[i].ref_depth);
+      add(own.tgt_sigma, dest[i].tgt_sigma);
+      add(own.ref_sigma, dest[i].ref_sigma);
+      if (dest[i].pose)
+        for (Index j = 0; j < own.pose.size(); ++j) dest[i].pose->data()[j] += own.pose.data()[j];
+    }
     const double ds = d_total * cfg_.w_smooth;
     if (g.tgt_depth) smoothness_backward(*in_.tgt_depth, smooth_[0], ds, *g.tgt_depth, cfg_.smooth_eps);
     for (size_t k = 0; k < K; ++k)
@@ -267,10 +314,17 @@ class Objective {
     }
   }
 
+  /// A term's own gradients in backward (summed into the caller's in a fixed order).
+  struct TermGrads {
+    Tensor4<T> tgt_depth, ref_depth, tgt_sigma, ref_sigma;
+    Tensor2<T> pose;
+  };
+
   LossConfig cfg_;
   ObjectiveInputs<T> in_;
   std::vector<PairwiseTerm<T>> terms_;
   std::vector<PairwiseInputs<T>> term_inputs_;
+  std::vector<TermGrads> term_grads_;
   std::vector<SmoothnessCache<T>> smooth_;
   std::unique_ptr<Objective<T>> coarser_;  ///< the pyramid's next level (scales > 1)
   CoarserLevel coarser_data_;
