@@ -254,7 +254,7 @@ int train_step(int argc, char** argv) {
   cfg.scales = static_cast<int>(get(a, "scales", 3));
   train::VoModel<float> model(dw, pw);
   bench::init_weights(model, 5);
-  Rng rng(6);
+  Rng rng(5);  // the images of bench/train_step_torch.py (its port of coprou::Rng)
   Tensor4<float> tgt;
   std::vector<Tensor4<float>> refs(2);
   smooth_image(tgt, B, H, W, 0, rng);
@@ -289,7 +289,7 @@ int depthnet_train(int argc, char** argv) {
   nn::DepthNet<float> net(dw);
   bench::init_weights(net, 7);
   net.set_training(true);
-  Rng rng(8);
+  Rng rng(5);  // as bench/train_step_torch.py
   Tensor4<float> x;
   smooth_image(x, B, H, W, 0, rng);
   nn::DepthNetCache<float> cache;
