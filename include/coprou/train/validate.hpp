@@ -103,6 +103,7 @@ ValidationResult validate_sequence(VoModel<T>& model, KittiDataset& data, int se
   const auto gt_poses = data.ground_truth_poses(seq);
 
   Tensor4<T> pair_fwd, pair_rev, frames;
+  Tensor2<T> pf;
   Tensor3<T> Kb;
   nn::PoseNetCache<T> pc;
   nn::DepthNetCache<T> dc;
@@ -122,21 +123,23 @@ ValidationResult validate_sequence(VoModel<T>& model, KittiDataset& data, int se
       imgs[size_t(i)] = data.load_frame(seq, o.camera, c0 + i);
       image_to_chw(imgs[size_t(i)], lut, frames.data() + Index(i) * 3 * HW);
     }
-    pair_fwd.resize(B, 6, H, W);
-    pair_rev.resize(B, 6, H, W);
+    // The PoseNet sees one pair per call, as `coprou vo` does: a convolution runs one GEMM over
+    // a chunk of the batch, whose rounding depends on what else is in the chunk, and these
+    // poses must be the bytes `coprou vo` writes (scripts/demo.sh compares them).
+    pair_fwd.resize(1, 6, H, W);
+    pair_rev.resize(1, 6, H, W);
+    pf.resize(B, 6);  // the chunk's forward poses, for σ_eff below
     for (int i = 0; i < B; ++i) {
       const T* a = frames.data() + Index(i) * 3 * HW;
       const T* b = frames.data() + Index(i + 1) * 3 * HW;
-      std::copy(a, a + 3 * HW, pair_fwd.data() + Index(i) * 6 * HW);
-      std::copy(b, b + 3 * HW, pair_fwd.data() + Index(i) * 6 * HW + 3 * HW);
-      std::copy(b, b + 3 * HW, pair_rev.data() + Index(i) * 6 * HW);
-      std::copy(a, a + 3 * HW, pair_rev.data() + Index(i) * 6 * HW + 3 * HW);
-    }
-    const Tensor2<T> pf = model.pose.forward(pair_fwd, pc);
-    const Tensor2<T> pr = model.pose.forward(pair_rev, pc);
-    for (int i = 0; i < B; ++i) {
-      r.motions.push_back(nn::pose_vector_to_matrix<T>(pf.data() + 6 * i));
-      r.reversed.push_back(nn::pose_vector_to_matrix<T>(pr.data() + 6 * i));
+      std::copy(a, a + 3 * HW, pair_fwd.data());
+      std::copy(b, b + 3 * HW, pair_fwd.data() + 3 * HW);
+      std::copy(b, b + 3 * HW, pair_rev.data());
+      std::copy(a, a + 3 * HW, pair_rev.data() + 3 * HW);
+      const T* p = model.pose.forward(pair_fwd, pc).data();
+      std::copy(p, p + 6, pf.data() + 6 * i);
+      r.motions.push_back(nn::pose_vector_to_matrix<T>(p));
+      r.reversed.push_back(nn::pose_vector_to_matrix<T>(model.pose.forward(pair_rev, pc).data()));
     }
     if (!want_maps) continue;
     // depth and Σ of frames c0 … c0+B; σ_eff of (t ← t+1) for t = c0 … c0+B−1
