@@ -504,7 +504,7 @@ def main(argv=None):
         return cmd_check_arch(a)
     if a.bench == "check-parity":
         if not a.check_dir:
-            p.error("check-parity needs DIR (e.g. /work/shared/parity/train-step-s7)")
+            p.error("check-parity needs DIR (e.g. ../shared/parity/train-step-s7)")
         return cmd_check_parity(a)
     print(cmd_train_step(a) if a.bench == "train-step" else cmd_depthnet_train(a))
     return 0
