@@ -102,6 +102,16 @@ TEST_CASE("train: a stopped and resumed run equals an uninterrupted one byte for
     CHECK(x == y);
   }
   CHECK(logged_totals(a + "/log.jsonl") == logged_totals(b + "/log.jsonl"));
+  // coprou diagnose scores the last checkpoint exactly as the final weights it equals
+  const std::string common = "diagnose --data '" + dataset() + "' --sequence 01 --width 64 --height 32 --json '";
+  REQUIRE(coprou_cmd(common + a + "/diag_final.json' --weights '" + a + "/final'").status == 0);
+  REQUIRE(coprou_cmd(common + a + "/diag_ckpt.json' --checkpoint '" + b + "/checkpoints/step_00000006.safetensors'")
+              .status == 0);
+  CHECK(slurp(a + "/diag_final.json").size() > 100);
+  CHECK(slurp(a + "/diag_final.json") == slurp(a + "/diag_ckpt.json"));
+  const Run not_ckpt = coprou_cmd(common + a + "/x.json' --checkpoint '" + a + "/final/posenet.safetensors'");
+  CHECK(not_ckpt.status != 0);
+  CHECK(not_ckpt.err.find("not a coprou checkpoint") != std::string::npos);
   // the initial weights differ from the final ones (the run trained)
   CHECK(slurp(a + "/initial/posenet.safetensors") != slurp(a + "/final/posenet.safetensors"));
 }

@@ -19,7 +19,7 @@ namespace {
 const char* kHelp =
     "usage: coprou diagnose --data ROOT --sequence NN --width W --height H\n"
     "                       (--weights DIR | --posenet P.safetensors [--depthnet D.safetensors]\n"
-    "                        | --constant-velocity)\n"
+    "                        | --checkpoint RUN/checkpoints/step_N.safetensors | --constant-velocity)\n"
     "                       [--preset NAME] [--frames N] [--json OUT.json] [--poses OUT.txt]\n"
     "                       [--maps OUT.png --frame T]\n\n"
     "Runs the PoseNet (evaluation mode) on every consecutive pair of ROOT/sequences/NN/image_2\n"
@@ -33,6 +33,8 @@ const char* kHelp =
     "  sigma_auroc, sigma_t_auroc    AUROC of sigma_eff and of Sigma_t for moving-object pixels\n"
     "                                (where dynamic_2/ exists)\n"
     "  --weights DIR         DIR/posenet.safetensors and DIR/depthnet.safetensors (a run's final/)\n"
+    "  --checkpoint FILE     a training checkpoint of coprou train (both networks; the widths\n"
+    "                        come from the configuration stored in it)\n"
     "  --constant-velocity   the baseline: identity rotation, equal steps along +z\n"
     "  --preset NAME         sampling and uncertainty of sigma_eff (default coprou-official)\n"
     "  --frames N            only the first N frames\n"
@@ -44,7 +46,7 @@ int run_diagnose(const std::vector<std::string>& argv) {
   using namespace coprou;
   using T = float;
   cli::Args args("diagnose", argv,
-                 {"data", "sequence", "width", "height", "weights", "posenet", "depthnet", "preset", "frames", "json",
+                 {"data", "sequence", "width", "height", "weights", "posenet", "depthnet", "checkpoint", "preset", "frames", "json",
                   "poses", "maps", "frame"},
                  {"constant-velocity"});
   train::DatasetOptions dopt;
@@ -55,8 +57,8 @@ int run_diagnose(const std::vector<std::string>& argv) {
   if (dopt.width <= 0 || dopt.height <= 0) fail("diagnose: --width and --height are required and positive");
   dopt.cache_bytes = 0;
   const bool cv = args.flag("constant-velocity");
-  const int sources = int(cv) + int(args.has("weights")) + int(args.has("posenet"));
-  if (sources != 1) fail("diagnose: give exactly one of --weights, --posenet or --constant-velocity");
+  const int sources = int(cv) + int(args.has("weights")) + int(args.has("posenet")) + int(args.has("checkpoint"));
+  if (sources != 1) fail("diagnose: give exactly one of --weights, --posenet, --checkpoint or --constant-velocity");
   if (args.has("maps") != args.has("frame")) fail("diagnose: --maps needs --frame and the other way round");
   train::KittiDataset data(dopt);
 
@@ -75,6 +77,10 @@ int run_diagnose(const std::vector<std::string>& argv) {
     const auto gt = data.ground_truth_poses(0);
     if (!gt) fail(dopt.root, "/poses/", r.sequence, ".txt: the baseline needs ground truth");
     train::evaluate_motions(r.motions, r.reversed, *gt, vo.align, r);
+  } else if (args.has("checkpoint")) {
+    train::VoModel<T> model = train_report::load_checkpoint_model<T>(args.get("checkpoint", ""));
+    vo.depth_metrics = true;
+    r = train::validate_sequence(model, data, 0, vo);
   } else {
     std::string pose_path = args.get("posenet", ""), depth_path = args.get("depthnet", "");
     if (args.has("weights")) {

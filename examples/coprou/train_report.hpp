@@ -17,6 +17,8 @@
 #include "coprou/io/file.hpp"
 #include "coprou/loss/objective.hpp"
 #include "coprou/nn/weights.hpp"
+#include "coprou/train/checkpoint.hpp"
+#include "coprou/train/config.hpp"
 #include "coprou/train/validate.hpp"
 
 namespace train_report {
@@ -38,6 +40,27 @@ coprou::train::VoModel<T> load_model(const std::string& posenet_path, const std:
   train::VoModel<T> model(depth_width, nn::infer_resnet_width(pf), heads);
   nn::load_weights<T>(model.pose, pf);
   if (!depthnet_path.empty()) nn::load_weights<T>(model.depth, df);
+  return model;
+}
+
+/// The model of a training checkpoint (RUN/checkpoints/step_*.safetensors): the widths from
+/// the configuration in its metadata, the weights loaded (the optimiser state is read and dropped).
+template <typename T>
+coprou::train::VoModel<T> load_checkpoint_model(const std::string& path) {
+  using namespace coprou;
+  const SafeTensorsFile f = read_safetensors(path);
+  auto it = f.metadata.find("config");
+  if (it == f.metadata.end()) fail(path, ": not a coprou checkpoint (no 'config' in the metadata)");
+  nlohmann::ordered_json j;
+  try {
+    j = nlohmann::ordered_json::parse(it->second);
+  } catch (const nlohmann::json::exception&) {
+    fail(path, ": the configuration in the metadata is not valid JSON");
+  }
+  const train::TrainConfig cfg = train::config_from_json(j, path + " (metadata)");
+  train::VoModel<T> model(cfg.depth_width, cfg.pose_width, 4);
+  nn::AdamW<T> opt;
+  train::load_checkpoint(path, model, opt);
   return model;
 }
 
