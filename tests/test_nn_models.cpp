@@ -151,20 +151,14 @@ TEST_CASE("parameter gradients accumulate over calls with separate caches", "[nn
   CHECK(worst < 1e-12);
 }
 
-TEST_CASE("tiny DepthNet end to end: input and parameter gradients, two scales", "[nn][depthnet]") {
-  single_thread();
-  nn::DepthNet<double> net(1.0 / 16, 2);
-  init_params(net, 5);
-  net.set_training(true);
-  Tensor4<double> x(2, 3, 128, 64), dx;  // layer4 4x2, smooth at h = 1e-6 (see the PoseNet case)
-  Rng rng(6);
-  for (Index i = 0; i < x.size(); ++i) x.data()[i] = rng.uniform(-2, 2);
-  nn::DepthNetCache<double> cache;
-  net.forward(x, cache);
-  REQUIRE(shape_of(cache.output(0)) == std::vector<int64_t>{2, 2, 128, 64});
-  REQUIRE(shape_of(cache.output(1)) == std::vector<int64_t>{2, 2, 64, 32});
+/// Gradient checks of a DepthNet's two finest outputs with respect to its input and to every
+/// trainable parameter (`cache` holds a forward of x). With `planted`, also that the check
+/// rejects an input gradient 2 % off.
+namespace {
+void check_depthnet_gradients(const std::string& name, nn::DepthNet<double>& net, Tensor4<double>& x,
+                              nn::DepthNetCache<double>& cache, bool planted) {
   const int64_t m0 = cache.output(0).size(), m1 = cache.output(1).size();
-  Tensor4<double> d0(dims_of(cache.output(0))), d1(dims_of(cache.output(1)));
+  Tensor4<double> d0(dims_of(cache.output(0))), d1(dims_of(cache.output(1))), dx;
   auto forward = [&](double* y) {
     net.forward(x, cache);
     std::copy(cache.output(0).data(), cache.output(0).data() + m0, y);
@@ -179,66 +173,8 @@ TEST_CASE("tiny DepthNet end to end: input and parameter gradients, two scales",
   GradCheckOptions o;
   o.tolerance = 1e-3;
   o.max_elements = 30;
-  {
-    const auto r = check_vjp("depthnet dx", x.data(), x.size(), m0 + m1, forward,
-                             [&](const double* w, double* g) {
-                               set_d(w);
-                               resize_zero(dx, dims_of(x));
-                               net.backward(x, {&d0, &d1, nullptr, nullptr}, &dx, cache);
-                               std::copy(dx.data(), dx.data() + dx.size(), g);
-                             }, o);
-    INFO(r.str());
-    if (std::getenv("COPROU_VERBOSE")) std::printf("%s\n", r.str().c_str());
-    CHECK(r.ok);
-  }
-  o.max_elements = 3;
-  for (auto& p : trainable(net)) {
-    const auto r = check_vjp("depthnet d" + p.name, p.value, p.size, m0 + m1, forward,
-                             [&](const double* w, double* g) {
-                               set_d(w);
-                               nn::zero_grad<double>(net);
-                               net.backward(x, {&d0, &d1, nullptr, nullptr}, nullptr, cache);
-                               std::copy(p.grad, p.grad + p.size, g);
-                             }, o);
-    INFO(r.str());
-    if (std::getenv("COPROU_VERBOSE")) std::printf("%s\n", r.str().c_str());
-    CHECK(r.ok);
-  }
-}
-
-TEST_CASE("DepthNet at a size that is not a multiple of 32: gradients (40x24)", "[nn][depthnet]") {
-  // 24x40 halves (rounding up) to 12x20, 6x10, 3x5, 2x3 and 1x2: every decoder upsampling is to
-  // a skip that is not twice its input (1x2 → 2x3, 2x3 → 3x5, …), and upconv(4,0) pads a
-  // one-row f4 (the replicate rule of reflection at size 1).
-  single_thread();
-  nn::DepthNet<double> net(0.125, 2);
-  init_params(net, 21);
-  net.set_training(true);
-  Tensor4<double> x(2, 3, 24, 40), dx;
-  Rng rng(22);
-  for (Index i = 0; i < x.size(); ++i) x.data()[i] = rng.uniform(-2, 2);
-  nn::DepthNetCache<double> cache;
-  net.forward(x, cache);
-  REQUIRE(shape_of(cache.enc.feature(4)) == std::vector<int64_t>{2, 64, 1, 2});
-  REQUIRE(shape_of(cache.enc.feature(3)) == std::vector<int64_t>{2, 32, 2, 3});
-  REQUIRE(shape_of(cache.output(0)) == std::vector<int64_t>{2, 2, 24, 40});
-  REQUIRE(shape_of(cache.output(1)) == std::vector<int64_t>{2, 2, 12, 20});
-  const int64_t m0 = cache.output(0).size(), m1 = cache.output(1).size();
-  Tensor4<double> d0(dims_of(cache.output(0))), d1(dims_of(cache.output(1)));
-  auto forward = [&](double* y) {
-    net.forward(x, cache);
-    std::copy(cache.output(0).data(), cache.output(0).data() + m0, y);
-    std::copy(cache.output(1).data(), cache.output(1).data() + m1, y + m0);
-  };
-  auto set_d = [&](const double* w) {
-    std::copy(w, w + m0, d0.data());
-    std::copy(w + m0, w + m0 + m1, d1.data());
-  };
-  GradCheckOptions o;
-  o.tolerance = 1e-3;  // as the 128x64 case above
-  o.max_elements = 30;
   auto check_input = [&](double scale) {
-    return check_vjp("depthnet 40x24 dx", x.data(), x.size(), m0 + m1, forward,
+    return check_vjp(name + " dx", x.data(), x.size(), m0 + m1, forward,
                      [&](const double* w, double* g) {
                        set_d(w);
                        resize_zero(dx, dims_of(x));
@@ -251,11 +187,11 @@ TEST_CASE("DepthNet at a size that is not a multiple of 32: gradients (40x24)", 
     INFO(r.str());
     if (std::getenv("COPROU_VERBOSE")) std::printf("%s\n", r.str().c_str());
     CHECK(r.ok);
-    CHECK_FALSE(check_input(1.02).ok);  // the check sees a gradient 2 % off
+    if (planted) CHECK_FALSE(check_input(1.02).ok);  // the check sees a gradient 2 % off
   }
   o.max_elements = 3;
   for (auto& p : trainable(net)) {
-    const auto r = check_vjp("depthnet 40x24 d" + p.name, p.value, p.size, m0 + m1, forward,
+    const auto r = check_vjp(name + " d" + p.name, p.value, p.size, m0 + m1, forward,
                              [&](const double* w, double* g) {
                                set_d(w);
                                nn::zero_grad<double>(net);
@@ -266,6 +202,42 @@ TEST_CASE("DepthNet at a size that is not a multiple of 32: gradients (40x24)", 
     if (std::getenv("COPROU_VERBOSE")) std::printf("%s\n", r.str().c_str());
     CHECK(r.ok);
   }
+}
+}  // namespace
+
+TEST_CASE("tiny DepthNet end to end: input and parameter gradients, two scales", "[nn][depthnet]") {
+  single_thread();
+  nn::DepthNet<double> net(1.0 / 16, 2);
+  init_params(net, 5);
+  net.set_training(true);
+  Tensor4<double> x(2, 3, 128, 64);  // layer4 4x2, smooth at h = 1e-6 (see the PoseNet case)
+  Rng rng(6);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = rng.uniform(-2, 2);
+  nn::DepthNetCache<double> cache;
+  net.forward(x, cache);
+  REQUIRE(shape_of(cache.output(0)) == std::vector<int64_t>{2, 2, 128, 64});
+  REQUIRE(shape_of(cache.output(1)) == std::vector<int64_t>{2, 2, 64, 32});
+  check_depthnet_gradients("depthnet", net, x, cache, false);
+}
+
+TEST_CASE("DepthNet at a size that is not a multiple of 32: gradients (40x24)", "[nn][depthnet]") {
+  // 24x40 halves (rounding up) to 12x20, 6x10, 3x5, 2x3 and 1x2: every decoder upsampling is to
+  // a skip that is not twice its input (1x2 → 2x3, 2x3 → 3x5, …), and upconv(4,0) pads a
+  // one-row f4 (the replicate rule of reflection at size 1).
+  single_thread();
+  nn::DepthNet<double> net(0.125, 2);
+  init_params(net, 21);
+  net.set_training(true);
+  Tensor4<double> x(2, 3, 24, 40);
+  Rng rng(22);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = rng.uniform(-2, 2);
+  nn::DepthNetCache<double> cache;
+  net.forward(x, cache);
+  REQUIRE(shape_of(cache.enc.feature(4)) == std::vector<int64_t>{2, 64, 1, 2});
+  REQUIRE(shape_of(cache.enc.feature(3)) == std::vector<int64_t>{2, 32, 2, 3});
+  REQUIRE(shape_of(cache.output(0)) == std::vector<int64_t>{2, 2, 24, 40});
+  REQUIRE(shape_of(cache.output(1)) == std::vector<int64_t>{2, 2, 12, 20});
+  check_depthnet_gradients("depthnet 40x24", net, x, cache, true);
 }
 
 TEST_CASE("DepthNet at multiples of 32: the fixed x2 decoder's outputs, bit for bit", "[nn][depthnet]") {
