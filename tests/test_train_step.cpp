@@ -105,6 +105,61 @@ int count_cell_crossings(const Objective<T>& a, const Objective<double>& b, bool
   return n;
 }
 
+/// The ReLU outputs whose sign decision (y > 0) backward reads: the encoder's stem and every
+/// block's two ReLUs, and the PoseNet decoder's three.
+template <typename T>
+std::vector<Tensor4<T>*> relu_outputs(nn::ResNetEncoderCache<T>& c) {
+  std::vector<Tensor4<T>*> out = {&c.stem};
+  for (auto& b : c.blocks) {
+    out.push_back(&b.a1);
+    out.push_back(&b.out);
+  }
+  return out;
+}
+template <typename T>
+std::vector<Tensor4<T>*> relu_outputs(train::TrainStep<T>& step) {
+  std::vector<Tensor4<T>*> out;
+  for (size_t f = 0; f < 3; ++f) {
+    auto v = relu_outputs(step.depth_cache(f).enc);
+    out.insert(out.end(), v.begin(), v.end());
+  }
+  for (size_t p = 0; p < 4; ++p) {
+    nn::PoseNetCache<T>& c = step.pose_cache(p / 2, p % 2 == 1);
+    auto v = relu_outputs(c.enc);
+    out.insert(out.end(), v.begin(), v.end());
+    for (Tensor4<T>* t : {&c.squeeze, &c.pose0, &c.pose1}) out.push_back(t);
+  }
+  return out;
+}
+
+/// ReLU decisions of the networks that differ between this run and a float64 run of the same
+/// step. A flip passes (or blocks) one element's gradient, a discontinuity: one flip in the
+/// PoseNet's layer4 (2×6 positions, BatchNorm over 24 values) moves that layer's weight gradient
+/// by several % and the stem's by ≈3e-3·max. It is rounding when the value that decided lies
+/// within float32 resolution of 0 (here ≤ 1e-5·max|y| of its tensor, ≈ 20 float32 ulps). With
+/// `snap`, this run's value is set to the float64 one (0 or the tiny positive value), so that
+/// backward takes the float64 decision.
+template <typename T>
+int relu_flips(train::TrainStep<T>& step, train::TrainStep<double>& ref, bool snap, bool& all_within_rounding) {
+  const auto a = relu_outputs(step);
+  const auto b = relu_outputs(ref);
+  int n = 0;
+  all_within_rounding = true;
+  for (size_t t = 0; t < a.size(); ++t) {
+    double max_y = 0;
+    for (Index i = 0; i < b[t]->size(); ++i) max_y = std::max(max_y, std::abs(b[t]->data()[i]));
+    for (Index i = 0; i < b[t]->size(); ++i) {
+      const double ya = a[t]->data()[i], yb = b[t]->data()[i];
+      if ((ya > 0) == (yb > 0)) continue;
+      ++n;
+      WARN("ReLU output " << t << " element " << i << ": float64 " << yb << ", this run " << ya << " (max " << max_y << ")");
+      if (std::max(ya, yb) > 1e-5 * max_y) all_within_rounding = false;
+      if (snap) a[t]->data()[i] = T(yb);
+    }
+  }
+  return n;
+}
+
 template <typename T>
 void run_parity(const Tolerances& tol) {
   if (!fixtures_skip::exists(kDir)) fixtures_skip::skip(kDir + " not found (set COPROU_SHARED_DIR)");
@@ -139,16 +194,19 @@ void run_parity(const Tolerances& tol) {
     rin.refs = {&ref.ref0, &ref.ref1};
     rin.intrinsics = &ref.K;
     ref_step.run(ref.model, rin);
-    bool rounding = true;
+    bool rounding = true, relu_rounding = true;
     const int crossings = count_cell_crossings(step.objective(), ref_step.objective(), rounding);
-    CHECK(rounding);  // every crossing is a position within float32 resolution of a cell edge
-    if (crossings > 0) {
+    const int flips = relu_flips(step, ref_step, false, relu_rounding);
+    CHECK(rounding);       // every crossing is a position within float32 resolution of a cell edge
+    CHECK(relu_rounding);  // every ReLU flip is a value within float32 resolution of 0
+    if (crossings + flips > 0) {
       // The README's measured effect of flipping one pixel decision is up to 2.1e-2·max|g|; each
-      // crossing gets that allowance, and an update may then change sign (|Δθ| ≤ 2·lr).
-      grad_tol = tol.grad + 2.5e-2 * crossings;
+      // discontinuity crossed gets that allowance, and an update may then change sign (|Δθ| ≤ 2·lr).
+      // The next test case checks the two halves of the step without any allowance.
+      grad_tol = tol.grad + 2.5e-2 * (crossings + flips);
       upd_big_tol = 2 * 1e-4 + tol.upd_small_extra;
-      WARN(crossings << " bilinear cell crossing(s) at float32 rounding distance: gradient tolerance "
-                     << tol.grad << " → " << grad_tol << " (rounding, not a bug; see the comment above)");
+      WARN(crossings << " bilinear cell crossing(s) and " << flips << " ReLU flip(s) at float32 rounding distance: "
+                     << "gradient tolerance " << tol.grad << " → " << grad_tol << " (rounding, not a bug)");
     }
   }
 
@@ -290,4 +348,136 @@ TEST_CASE("train-step-s7: one training step in float64 matches the release", "[t
 
 TEST_CASE("train-step-s7: one training step in float32 matches the release", "[train][parity]") {
   run_parity<float>({1e-5, 1e-4, 1e-4, 1e-6, 1e-3, 1e-3, 1e-2, 2.5e-7, 2.5e-7, 1.2e-7, 1e-5});
+}
+
+namespace {
+template <typename A, typename B>
+double rel_to_max(const A& got, const B& want) {  // max|got − want| / max|want|
+  double d = 0, m = 0;
+  for (Index i = 0; i < want.size(); ++i) {
+    d = std::max(d, std::abs(double(got.data()[i]) - double(want.data()[i])));
+    m = std::max(m, std::abs(double(want.data()[i])));
+  }
+  return d / m;
+}
+}  // namespace
+
+// The end-to-end float32 step above needs an allowance for the discontinuities that float32
+// rounding crosses (bilinear cells in the objective, ReLU decisions in the networks). This case
+// splits the step between the objective and the networks and checks each half at the README's
+// plain float32 tolerance (1e-3·max|g|), without any allowance:
+//  1. the objective's output gradients (d total / d D, Σ, poses) of this float32 run against the
+//     float64 objective evaluated on the same (float32) network outputs: the objective's float32
+//     arithmetic is at parity;
+//  2. the float32 networks' backward fed with the float64 run's output gradients, ReLU decisions
+//     within rounding of 0 set to the float64 run's: every parameter gradient against the
+//     release's float64 files.
+// What is left, the difference between the float64 objective on float32 and on float64 outputs,
+// is the objective's own sensitivity (the cell crossings) to outputs that agree to rounding; it
+// is reported, not bounded.
+TEST_CASE("train-step-s7: float32 objective and networks each within 1e-3, split at the rounding-distance discontinuities", "[train][parity]") {
+  if (!fixtures_skip::exists(kDir)) fixtures_skip::skip(kDir + " not found (set COPROU_SHARED_DIR)");
+  const LossConfig cfg = LossConfig::preset_config("coprou-official");
+  StepFixture<double> ref;
+  train::TrainStep<double> ref_step(cfg);
+  train::StepInputs<double> rin;
+  rin.tgt = &ref.tgt;
+  rin.refs = {&ref.ref0, &ref.ref1};
+  rin.intrinsics = &ref.K;
+  ref_step.run(ref.model, rin);
+
+  StepFixture<float> fx;
+  train::TrainStep<float> step(cfg);
+  train::StepInputs<float> in;
+  in.tgt = &fx.tgt;
+  in.refs = {&fx.ref0, &fx.ref1};
+  in.intrinsics = &fx.K;
+  step.forward(fx.model, in);
+  step.objective_backward();
+
+  // 1. the float64 objective on this run's outputs
+  std::vector<Tensor4<double>> depth(3), sigma(3), d_depth(3), d_sigma(3);
+  std::vector<Tensor2<double>> pose(4), d_pose(4);
+  ObjectiveInputs<double> oi;
+  ObjectiveGrads<double> og;
+  for (size_t f = 0; f < 3; ++f) {
+    depth[f] = cast_tensor<double>(step.depth(f));
+    sigma[f] = cast_tensor<double>(step.sigma(f));
+    resize_zero(d_depth[f], dims_of(depth[f]));
+    resize_zero(d_sigma[f], dims_of(sigma[f]));
+  }
+  for (size_t p = 0; p < 4; ++p) {
+    pose[p] = cast_tensor<double>(step.pose(p / 2, p % 2 == 1));
+    resize_zero(d_pose[p], dims_of(pose[p]));
+  }
+  oi.tgt_img = &ref.tgt;
+  oi.intrinsics = &ref.K;
+  oi.tgt_depth = &depth[0];
+  oi.tgt_sigma = &sigma[0];
+  og.tgt_depth = &d_depth[0];
+  og.tgt_sigma = &d_sigma[0];
+  for (size_t k = 0; k < 2; ++k) {
+    oi.ref_imgs.push_back(k == 0 ? &ref.ref0 : &ref.ref1);
+    oi.ref_depths.push_back(&depth[k + 1]);
+    oi.ref_sigmas.push_back(&sigma[k + 1]);
+    oi.poses.push_back(&pose[2 * k]);
+    oi.poses_inv.push_back(&pose[2 * k + 1]);
+    og.ref_depths.push_back(&d_depth[k + 1]);
+    og.ref_sigmas.push_back(&d_sigma[k + 1]);
+    og.poses.push_back(&d_pose[2 * k]);
+    og.poses_inv.push_back(&d_pose[2 * k + 1]);
+  }
+  Objective<double> objective(cfg);
+  objective.forward(oi);
+  objective.backward(og);
+  double objective_err = 0, sensitivity = 0;
+  for (size_t f = 0; f < 3; ++f) {
+    objective_err = std::max({objective_err, rel_to_max(step.depth_grad(f), d_depth[f]),
+                              rel_to_max(step.sigma_grad(f), d_sigma[f])});
+    sensitivity = std::max({sensitivity, rel_to_max(d_depth[f], ref_step.depth_grad(f)),
+                            rel_to_max(d_sigma[f], ref_step.sigma_grad(f))});
+  }
+  for (size_t p = 0; p < 4; ++p) {
+    objective_err = std::max(objective_err, rel_to_max(step.pose_grad(p / 2, p % 2 == 1), d_pose[p]));
+    sensitivity = std::max(sensitivity, rel_to_max(d_pose[p], ref_step.pose_grad(p / 2, p % 2 == 1)));
+  }
+  WARN("output gradients, max|Δ|/max: float32 objective vs float64 objective on the same outputs "
+       << objective_err << "; float64 objective on float32 vs on float64 outputs " << sensitivity);
+  CHECK(objective_err <= 1e-3);
+
+  // 2. the float32 networks' backward from the float64 run's output gradients
+  for (size_t f = 0; f < 3; ++f) {
+    step.depth_grad(f) = cast_tensor<float>(ref_step.depth_grad(f));
+    step.sigma_grad(f) = cast_tensor<float>(ref_step.sigma_grad(f));
+  }
+  for (size_t p = 0; p < 4; ++p) step.pose_grad(p / 2, p % 2 == 1) = cast_tensor<float>(ref_step.pose_grad(p / 2, p % 2 == 1));
+  bool relu_rounding = true;
+  const int flips = relu_flips(step, ref_step, true, relu_rounding);
+  CHECK(relu_rounding);
+  WARN(flips << " ReLU decision(s) at float32 rounding distance of 0 set to the float64 decision");
+  step.networks_backward(fx.model);
+  double worst_l2 = 0, worst_full = 0;
+  int with_grad = 0;
+  fx.model.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
+    if (r.kind != nn::ParamKind::parameter) return;
+    const nlohmann::json& row = fx.expected["params"][r.name];
+    if (!row.contains("grad_l2")) return;
+    ++with_grad;
+    double l2 = 0;
+    for (int64_t i = 0; i < r.size; ++i) l2 += double(r.grad[i]) * r.grad[i];
+    worst_l2 = std::max(worst_l2, std::abs(std::sqrt(l2) - row["grad_l2"].get<double>()) / row["grad_l2"].get<double>());
+    const std::string file = kDir + "/expected/grad/" + file_name(r.name) + ".npy";
+    if (!fixtures_skip::exists(file)) return;
+    const NpyArray g = read_npy(file);
+    REQUIRE(int64_t(g.values.size()) == r.size);
+    double d = 0;
+    for (int64_t i = 0; i < r.size; ++i) d = std::max(d, std::abs(double(r.grad[i]) - g.values[size_t(i)]));
+    const double rel = d / max_abs(g.values);
+    INFO(r.name << ": max|g − g_ref|/max|g_ref| = " << rel);
+    CHECK(rel <= 1e-3);
+    worst_full = std::max(worst_full, rel);
+  }));
+  CHECK(with_grad == 150);
+  WARN("networks from the float64 output gradients: worst full tensor " << worst_full << ", worst grad_l2 " << worst_l2);
+  CHECK(worst_l2 <= 1e-3);
 }

@@ -54,8 +54,18 @@ class TrainStep {
   bool concurrent_networks = true;
   Objective<T>& objective() { return objective_; }
 
-  /// Steps 1–5: forward, the objective, backward into the model's parameter gradients.
+  /// Steps 1–5: forward, the objective, backward into the model's parameter gradients. The same
+  /// as `forward`, `objective_backward` and `networks_backward` in turn; between the last two a
+  /// caller may read or change the gradients of the networks' outputs (`depth_grad`, `pose_grad`).
   LossValues run(VoModel<T>& model, const StepInputs<T>& in) {
+    const LossValues v = forward(model, in);
+    objective_backward();
+    networks_backward(model);
+    return v;
+  }
+
+  /// Zeroes the parameter gradients, runs the networks in training mode and the objective.
+  LossValues forward(VoModel<T>& model, const StepInputs<T>& in) {
     check(in.tgt && in.intrinsics && !in.refs.empty(), "TrainStep: target, references and intrinsics are required");
     const size_t K = in.refs.size();
     const size_t F = K + 1;  // frames: target, then references
@@ -94,8 +104,12 @@ class TrainStep {
       oi.poses.push_back(&pairs_[2 * k].cache.pose);
       oi.poses_inv.push_back(&pairs_[2 * k + 1].cache.pose);
     }
-    const LossValues v = objective_.forward(oi);
+    return objective_.forward(oi);
+  }
 
+  /// After `forward`: d total / d (D, Σ, poses) into the output gradients (set, not accumulated).
+  void objective_backward() {
+    const size_t F = frames_.size(), K = pairs_.size() / 2;
     ObjectiveGrads<T> og;
     for (size_t f = 0; f < F; ++f) {
       resize_zero(frames_[f].d_depth, dims_of(frames_[f].depth));
@@ -111,10 +125,14 @@ class TrainStep {
       og.poses_inv.push_back(&pairs_[2 * k + 1].d_pose);
     }
     objective_.backward(og);
+  }
+
+  /// After `objective_backward`: the output gradients through both networks into the model's
+  /// parameter gradients (accumulated over the DepthNet's frames and the PoseNet's pairs).
+  void networks_backward(VoModel<T>& model) {
     const bool with_sigma = objective_.config().uses_sigma();
     auto depth_backward = [&] {
-      for (size_t f = 0; f < F; ++f) {
-        Frame& fr = frames_[f];
+      for (Frame& fr : frames_) {
         resize_zero(d_out_, dims_of(fr.cache.output(0)));
         if (with_sigma && sigma_grad_scale != 1.0) {
           T* ds = fr.d_sigma.data();
@@ -128,7 +146,6 @@ class TrainStep {
       for (auto& p : pairs_) model.pose.backward(p.input, p.d_pose, nullptr, p.cache);
     };
     both(depth_backward, pose_backward);
-    return v;
   }
 
   /// After `run`: D and Σ of frame f (0 the target, k + 1 reference k), [B,1,H,W].
@@ -136,6 +153,14 @@ class TrainStep {
   const Tensor4<T>& sigma(size_t f) const { return frames_.at(f).sigma; }
   /// pose_k (inverse = false) or pose_inv_k, [B,6].
   const Tensor2<T>& pose(size_t k, bool inverse) const { return pairs_.at(2 * k + (inverse ? 1 : 0)).cache.pose; }
+  /// After `objective_backward`: d total / d D, d Σ of frame f and d total / d pose_k (or pose_inv_k).
+  Tensor4<T>& depth_grad(size_t f) { return frames_.at(f).d_depth; }
+  Tensor4<T>& sigma_grad(size_t f) { return frames_.at(f).d_sigma; }
+  Tensor2<T>& pose_grad(size_t k, bool inverse) { return pairs_.at(2 * k + (inverse ? 1 : 0)).d_pose; }
+  /// After `forward`: the networks' caches of frame f and of pair (k, inverse). Backward reads
+  /// them, so a change made before `networks_backward` changes what it computes (diagnostics).
+  nn::DepthNetCache<T>& depth_cache(size_t f) { return frames_.at(f).cache; }
+  nn::PoseNetCache<T>& pose_cache(size_t k, bool inverse) { return pairs_.at(2 * k + (inverse ? 1 : 0)).cache; }
 
  private:
   // a() and b() at once on two threads when there are two and concurrency is on, else in turn.
