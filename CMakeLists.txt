@@ -50,6 +50,8 @@ if(COPROU_BUILD_EXAMPLES)
   target_link_libraries(readme_example PRIVATE coprou::coprou)
   if(COPROU_BUILD_TESTS)
     add_test(NAME example_custom_loss COMMAND custom_loss)
+    add_test(NAME example_custom_loss_plant_bug
+             COMMAND sh ${PROJECT_SOURCE_DIR}/tests/test_custom_loss_plant_bug.sh $<TARGET_FILE:custom_loss>)
     add_test(NAME example_readme COMMAND readme_example
              ${COPROU_SHARED_DIR}/parity/loss-coprou-official-s1/inputs)
     set_tests_properties(example_readme PROPERTIES SKIP_RETURN_CODE 77)

@@ -498,3 +498,96 @@ TEST_CASE("objective gradient with a 3-level pyramid (coprou-official)", "[objec
   CHECK(v.total != Approx(total1));  // the coarse levels contribute
   check_objective("pyramid", cfg, d, {"tgt_depth", "ref_sigma_0", "pose_1"});
 }
+
+namespace {
+// A user term for the extension point: on each pair, the mean of the depth the pair warps with
+// (D_t for t ← k, D_k for k ← t) plus the number of the pair, so the wiring of every pair shows.
+struct MeanDepthTerm : ObjectiveTerm<double> {
+  std::vector<size_t> seen;
+  std::string name() const override { return "mean_depth"; }
+  double forward(const PairView<double>& p) override {
+    seen.push_back(p.index);
+    CHECK(p.forward == (p.index % 2 == 0));
+    CHECK(p.ref == int(p.index / 2));
+    CHECK(p.term->warped_img.size() == p.inputs->tgt_img->size());  // the built-in forward ran
+    const Tensor4<double>& D = *p.inputs->tgt_depth;
+    double s = 0;
+    for (Index i = 0; i < D.size(); ++i) s += D.data()[i];
+    return s / double(D.size()) + double(p.index);
+  }
+  void backward(const PairView<double>& p, double d_value, const PairwiseGrads<double>& g) override {
+    if (!g.tgt_depth) return;
+    for (Index i = 0; i < g.tgt_depth->size(); ++i) g.tgt_depth->data()[i] += d_value / double(g.tgt_depth->size());
+    (void)p;
+  }
+};
+}  // namespace
+
+TEST_CASE("a user term joins the objective: value, pair wiring and gradient", "[objective][custom]") {
+  for (int scales : {1, 2}) {
+    INFO("scales " << scales);
+    auto d = fixtures::random_inputs(7, 1, 10, 12);
+    LossConfig cfg = LossConfig::preset_config("coprou-official");
+    cfg.scales = scales;
+    Objective<double> plain(cfg), joined(cfg);
+    auto term = std::make_shared<MeanDepthTerm>();
+    joined.add_term(term, 2.5);
+    const LossValues a = plain.forward(d.inputs());
+    const LossValues b = joined.forward(d.inputs());
+    REQUIRE(b.custom.size() == 1);
+    CHECK(b.custom[0].name == "mean_depth");
+    CHECK(b.custom[0].weight == 2.5);
+    CHECK(term->seen == std::vector<size_t>({0, 1, 2, 3}));  // full resolution only, in pair order
+    auto mean = [](const Tensor4<double>& t) {
+      double s = 0;
+      for (Index i = 0; i < t.size(); ++i) s += t.data()[i];
+      return s / double(t.size());
+    };
+    const double expected = mean(d.tgt_depth) + mean(d.ref_depth[0]) + 1 + mean(d.tgt_depth) + 2 + mean(d.ref_depth[1]) + 3;
+    CHECK(b.custom[0].value == Approx(expected).epsilon(1e-14));
+    CHECK(b.total == Approx(a.total + 2.5 * expected).epsilon(1e-14));
+    CHECK(b.photometric == a.photometric);
+
+    auto ga = d.zero_grads(true);
+    plain.backward(ga);
+    const std::vector<double> plain_tgt(d.d_tgt_depth.data(), d.d_tgt_depth.data() + d.d_tgt_depth.size());
+    const std::vector<double> plain_ref(d.d_ref_depth[1].data(), d.d_ref_depth[1].data() + d.d_ref_depth[1].size());
+    auto gb = d.zero_grads(true);
+    joined.backward(gb);
+    const double n = double(d.tgt_depth.size());
+    // D_t is the warping depth of both forward pairs, D_k of pair k's backward pair
+    for (Index i = 0; i < d.d_tgt_depth.size(); ++i)
+      CHECK(d.d_tgt_depth.data()[i] == Approx(plain_tgt[size_t(i)] + 2 * 2.5 / n).epsilon(1e-12));
+    for (Index i = 0; i < d.d_ref_depth[1].size(); ++i)
+      CHECK(d.d_ref_depth[1].data()[i] == Approx(plain_ref[size_t(i)] + 2.5 / n).epsilon(1e-12));
+  }
+}
+
+TEST_CASE("the geometry weight: 1 − σ_eff held constant, and the weighted map's backward", "[geometry][gradcheck]") {
+  Tensor4<double> diff(2, 1, 3, 4), sigma_eff(2, 1, 3, 4), w, g;
+  Rng rng(5);
+  for (Index i = 0; i < diff.size(); ++i) {
+    diff.data()[i] = rng.uniform(0.0, 1.0);
+    sigma_eff.data()[i] = rng.uniform(0.1, 0.9);
+  }
+  geometry_weight_forward(&sigma_eff, diff, w);
+  for (Index i = 0; i < w.size(); ++i) CHECK(w.data()[i] == 1.0 - sigma_eff.data()[i]);
+  Tensor4<double> ones;
+  geometry_weight_forward<double>(nullptr, diff, ones);
+  for (Index i = 0; i < ones.size(); ++i) CHECK(ones.data()[i] == 1.0);
+  const auto r = testing::check_vjp(
+      "weighted geometry d/d diff", diff.data(), diff.size(), diff.size(),
+      [&](double* y) {
+        weighted_geometry_forward(diff, w, g);
+        std::copy(g.data(), g.data() + g.size(), y);
+      },
+      [&](const double* cot, double* grad) {
+        Tensor4<double> d_g(dims_of(diff)), d_diff(dims_of(diff));
+        std::copy(cot, cot + d_g.size(), d_g.data());
+        d_diff.setZero();
+        weighted_geometry_backward(w, d_g, d_diff);
+        std::copy(d_diff.data(), d_diff.data() + d_diff.size(), grad);
+      });
+  INFO(r.str());
+  CHECK(r.ok);
+}

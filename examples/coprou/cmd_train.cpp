@@ -24,6 +24,7 @@
 #include "coprou/train/checkpoint.hpp"
 #include "coprou/train/config.hpp"
 #include "coprou/train/dataset.hpp"
+#include "coprou/train/init.hpp"
 #include "coprou/train/step.hpp"
 #include "coprou/train/validate.hpp"
 #include "train_report.hpp"
@@ -89,36 +90,6 @@ void save_network_pair(coprou::train::VoModel<T>& model, const std::string& dir)
   coprou::nn::save_weights<T>(model.depth, dir + "/depthnet.safetensors");
 }
 
-/// Random initialisation as the released networks get it without a pretrained encoder:
-/// torchvision's ResNet convs kaiming-normal (fan_out, ReLU: std = √(2/(C_out·k²))), the decoder
-/// convs PyTorch's Conv2d default (weight and bias uniform in ±1/√fan_in), BatchNorm γ = 1,
-/// β = 0. Each tensor draws from its own stream Rng(hash64(seed, tensor index)).
-template <typename T>
-void init_weights(coprou::train::VoModel<T>& model, uint64_t seed) {
-  using namespace coprou;
-  uint64_t index = 0;
-  double last_fan_in = 1;
-  model.visit("", nn::ParamVisitor<T>([&](nn::ParamRef<T>& r) {
-    ++index;
-    if (r.kind != nn::ParamKind::parameter) return;
-    Rng rng(hash64(seed, index));
-    if (r.shape.size() == 4) {
-      last_fan_in = double(r.shape[1] * r.shape[2] * r.shape[3]);
-      if (r.name.find("encoder.encoder.") != std::string::npos) {
-        const double std_dev = std::sqrt(2.0 / double(r.shape[0] * r.shape[2] * r.shape[3]));
-        for (int64_t i = 0; i < r.size; ++i) r.value[i] = T(std_dev * rng.normal());
-      } else {
-        const double bound = 1.0 / std::sqrt(last_fan_in);
-        for (int64_t i = 0; i < r.size; ++i) r.value[i] = T(rng.uniform(-bound, bound));
-      }
-    } else if (r.name.size() > 5 && r.name.compare(r.name.size() - 5, 5, ".bias") == 0 &&
-               r.name.find(".bn") == std::string::npos && r.name.find("downsample.1.") == std::string::npos) {
-      const double bound = 1.0 / std::sqrt(last_fan_in);  // a conv bias follows its weight
-      for (int64_t i = 0; i < r.size; ++i) r.value[i] = T(rng.uniform(-bound, bound));
-    }
-  }));
-}
-
 }  // namespace
 
 int run_train(const std::vector<std::string>& argv_in) {
@@ -180,7 +151,7 @@ int run_train(const std::vector<std::string>& argv_in) {
 
   // Model and optimiser (per-network learning rates as parameter groups).
   train::VoModel<T> model(cfg.depth_width, cfg.pose_width, 4);
-  init_weights(model, cfg.seed);
+  coprou::train::init_weights(model, cfg.seed);
   nn::AdamWOptions ao;
   ao.lr = cfg.lr;
   ao.weight_decay = cfg.weight_decay;

@@ -51,3 +51,6 @@
 #include "coprou/synth/textures.hpp"
 #include "coprou/synth/world.hpp"
 #include "coprou/testing/gradcheck.hpp"
+#include "coprou/train/init.hpp"
+#include "coprou/train/model.hpp"
+#include "coprou/train/step.hpp"

@@ -56,7 +56,9 @@ struct WarpCache {
   Tensor3<T> wx, wy;                    ///< [B,H,W] fractional parts (weight of x0+1, y0+1)
   std::vector<RigidTransform<T>> pose;  ///< per batch item, with ∂R
   std::vector<Mat3<T>> K, K_inv;
-  std::vector<double> row_partials;  ///< [B·H·6] per-row pose-gradient partials, summed in order
+  /// [B·H·6] per-row pose-gradient partials of backward, summed in order (scratch: backward
+  /// takes the cache as const, so a user term may call it on the objective's warp)
+  mutable std::vector<double> row_partials;
 };
 
 /// Fills `cache` from the target depth [B,1,H,W], pose vectors [B,6] and intrinsics [B,3,3].
@@ -234,7 +236,7 @@ void sample_backward(const Tensor4<T>& src, const WarpCache<T>& cache, const Ten
 /// (both accumulated; either may be null). Replaced (`official`) coordinates and a clamped Z
 /// carry no gradient.
 template <typename T>
-void warp_backward(const Tensor4<T>& tgt_depth, WarpCache<T>& cache, const Tensor3<T>* d_ix, const Tensor3<T>* d_iy,
+void warp_backward(const Tensor4<T>& tgt_depth, const WarpCache<T>& cache, const Tensor3<T>* d_ix, const Tensor3<T>* d_iy,
                    const Tensor3<T>* d_Z, Tensor4<T>* d_depth, Tensor2<T>* d_pose) {
   const Index B = cache.B, H = cache.H, W = cache.W;
   const bool official = cache.opts.sampling == Sampling::official;

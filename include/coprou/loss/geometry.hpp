@@ -45,4 +45,35 @@ void geometry_diff_backward(const Tensor3<T>& computed_depth, const Tensor4<T>& 
   });
 }
 
+/// The weight of the geometry map (SPEC §3.7): w = 1 − σ_eff with σ_eff detached (the `sigma`
+/// weighting of CoProU) when `sigma_eff` is given, else w = 1. A stop-gradient by definition: it
+/// has no backward, and no gradient reaches σ_eff through it. [B,1,H,W] like `diff`.
+template <typename T>
+void geometry_weight_forward(const Tensor4<T>* sigma_eff, const Tensor4<T>& diff, Tensor4<T>& weight) {
+  ensure_shape(weight, dims_of(diff));
+  if (sigma_eff) check_shape<T, 4>(*sigma_eff, dims_of(diff), "geometry weight: sigma_eff");
+  T* w = weight.data();
+  parallel_range(weight.size(), [&](Index i0, Index i1) {
+    for (Index i = i0; i < i1; ++i) w[i] = sigma_eff ? T(1) - sigma_eff->data()[i] : T(1);
+  });
+}
+
+/// The weighted geometry map g = diff · w, w held constant.
+template <typename T>
+void weighted_geometry_forward(const Tensor4<T>& diff, const Tensor4<T>& weight, Tensor4<T>& geo_map) {
+  check_shape<T, 4>(weight, dims_of(diff), "weighted geometry: weight");
+  ensure_shape(geo_map, dims_of(diff));
+  parallel_range(diff.size(), [&](Index i0, Index i1) {
+    for (Index i = i0; i < i1; ++i) geo_map.data()[i] = diff.data()[i] * weight.data()[i];
+  });
+}
+
+/// forward: g = diff · w (w constant)  →  d_diff += d_g · w.
+template <typename T>
+void weighted_geometry_backward(const Tensor4<T>& weight, const Tensor4<T>& d_geo_map, Tensor4<T>& d_diff) {
+  parallel_range(d_diff.size(), [&](Index i0, Index i1) {
+    for (Index i = i0; i < i1; ++i) d_diff.data()[i] += d_geo_map.data()[i] * weight.data()[i];
+  });
+}
+
 }  // namespace coprou

@@ -52,10 +52,47 @@ struct TermReport {
   PairwiseStats stats;
 };
 
+/// A user term's value (summed over the pairs) and the weight it joined `total` with.
+struct CustomTermValue {
+  std::string name;
+  double value = 0, weight = 0;
+};
+
 struct LossValues {
   double photometric = 0, geometry = 0, smoothness = 0, total = 0;
   std::vector<TermReport> terms;
   std::vector<double> smoothness_terms;  ///< target first, then each reference
+  std::vector<CustomTermValue> custom;   ///< the terms added with Objective::add_term, in order
+};
+
+/// What a user term sees of one pair, after the objective's own forward of that pair: the pair's
+/// inputs (images, depths, Σ, pose, K) and what the built-in term computed from them (`term->warp`
+/// with its valid mask, `warped_img`, `warped_depth`, `sigma_eff`, the auto-mask `mask`, ...).
+template <typename T>
+struct PairView {
+  size_t index = 0;     ///< 2k: reference k forward (t ← k); 2k + 1: reference k backward (k ← t)
+  int ref = 0;          ///< k
+  bool forward = true;  ///< index is even
+  const PairwiseInputs<T>* inputs = nullptr;
+  const PairwiseTerm<T>* term = nullptr;
+  const LossConfig* config = nullptr;
+};
+
+/// A user's own loss term (docs/adding-a-loss-term.md), joined to an objective with
+/// `Objective::add_term(term, weight)`. The objective calls it on every pair in pair order, one
+/// pair at a time, at the full-resolution level (not on the coarser pyramid levels); its values
+/// summed over the pairs join `total` with the weight.
+template <typename T>
+class ObjectiveTerm {
+ public:
+  virtual ~ObjectiveTerm() = default;
+  virtual std::string name() const = 0;
+  /// The term's value on one pair; keep what backward needs (per `pair.index`).
+  virtual double forward(const PairView<T>& pair) = 0;
+  /// Accumulates d_value · ∂value/∂(the pair's depths, Σ, pose) into `g` (null entries are not
+  /// wanted). The pair's warp is still alive: `sample_backward` and `warp_backward` reach the
+  /// depth and the pose from it.
+  virtual void backward(const PairView<T>& pair, double d_value, const PairwiseGrads<T>& g) = 0;
 };
 
 template <typename T>
@@ -68,7 +105,10 @@ class Objective {
 
   LossValues forward(const ObjectiveInputs<T>& in) {
     LossValues v = forward_level(in);
-    if (cfg_.scales == 1) return v;
+    if (cfg_.scales == 1) {
+      forward_custom(v);
+      return v;
+    }
     build_coarser_level(in);
     const LossValues c = coarser_->forward(coarser_data_.inputs);
     const double S = cfg_.scales, wf = 1.0 / S, wc = (S - 1.0) / S;  // c is already a mean over S−1 levels
@@ -76,12 +116,21 @@ class Objective {
     v.geometry = wf * v.geometry + wc * c.geometry;
     v.smoothness = wf * v.smoothness + wc * c.smoothness;
     v.total = wf * v.total + wc * c.total;
+    forward_custom(v);
     return v;
+  }
+
+  /// Adds a user term: total += weight · Σ_pairs term(pair). Kept across forwards.
+  void add_term(std::shared_ptr<ObjectiveTerm<T>> term, double weight = 1.0) {
+    check(term != nullptr, "Objective::add_term: null term");
+    custom_.push_back({std::move(term), weight});
   }
 
   /// Accumulates d_total · ∂total/∂input into `g` (the forward's inputs must still be alive).
   void backward(const ObjectiveGrads<T>& g, double d_total = 1.0) {
     const double S = cfg_.scales;
+    for (const Custom& c : custom_)
+      for (size_t i = 0; i < terms_.size(); ++i) c.term->backward(view(i), d_total * c.weight, pair_grads(g, i));
     backward_level(g, d_total / S);
     if (cfg_.scales == 1) return;
     // The coarser level's gradients w.r.t. its (downsampled) maps, then back through the 2×2 means.
@@ -207,17 +256,10 @@ class Objective {
     // a fixed order: the same sums whatever the thread count.
     std::vector<PairwiseGrads<T>> dest(2 * K);
     term_grads_.resize(2 * K);
-    for (size_t k = 0; k < K; ++k)
-      for (int dir = 0; dir < 2; ++dir) {
-        const bool fwd = dir == 0;
-        PairwiseGrads<T>& pg = dest[2 * k + dir];
-        pg.tgt_depth = fwd ? g.tgt_depth : at(g.ref_depths, k);
-        pg.ref_depth = fwd ? at(g.ref_depths, k) : g.tgt_depth;
-        pg.tgt_sigma = fwd ? g.tgt_sigma : at(g.ref_sigmas, k);
-        pg.ref_sigma = fwd ? at(g.ref_sigmas, k) : g.tgt_sigma;
-        pg.pose = fwd ? at(g.poses, k) : at(g.poses_inv, k);
-        if (!cfg_.uses_sigma()) pg.tgt_sigma = pg.ref_sigma = nullptr;
-      }
+    for (size_t i = 0; i < 2 * K; ++i) {
+      dest[i] = pair_grads(g, i);
+      if (!cfg_.uses_sigma()) dest[i].tgt_sigma = dest[i].ref_sigma = nullptr;
+    }
     parallel_for(static_cast<int64_t>(2 * K), [&](int64_t i) {
       TermGrads& own = term_grads_[size_t(i)];
       const PairwiseGrads<T>& to = dest[size_t(i)];
@@ -276,6 +318,37 @@ class Objective {
   }
 
  private:
+  /// The gradient destinations of pair i (2k: t ← k, 2k + 1: k ← t) within the objective's.
+  static PairwiseGrads<T> pair_grads(const ObjectiveGrads<T>& g, size_t i) {
+    const size_t k = i / 2;
+    const bool fwd = i % 2 == 0;
+    PairwiseGrads<T> pg;
+    pg.tgt_depth = fwd ? g.tgt_depth : at(g.ref_depths, k);
+    pg.ref_depth = fwd ? at(g.ref_depths, k) : g.tgt_depth;
+    pg.tgt_sigma = fwd ? g.tgt_sigma : at(g.ref_sigmas, k);
+    pg.ref_sigma = fwd ? at(g.ref_sigmas, k) : g.tgt_sigma;
+    pg.pose = fwd ? at(g.poses, k) : at(g.poses_inv, k);
+    return pg;
+  }
+  PairView<T> view(size_t i) const {
+    PairView<T> p;
+    p.index = i;
+    p.ref = static_cast<int>(i / 2);
+    p.forward = i % 2 == 0;
+    p.inputs = &term_inputs_[i];
+    p.term = &terms_[i];
+    p.config = &cfg_;
+    return p;
+  }
+  void forward_custom(LossValues& v) {
+    for (const Custom& c : custom_) {
+      double sum = 0;
+      for (size_t i = 0; i < terms_.size(); ++i) sum += c.term->forward(view(i));
+      v.custom.push_back({c.term->name(), sum, c.weight});
+      v.total += c.weight * sum;
+    }
+  }
+
   template <typename P>
   static P* at(const std::vector<P*>& v, size_t k) {
     return k < v.size() ? v[k] : nullptr;
@@ -327,6 +400,11 @@ class Objective {
   std::vector<TermGrads> term_grads_;
   std::vector<SmoothnessCache<T>> smooth_;
   std::unique_ptr<Objective<T>> coarser_;  ///< the pyramid's next level (scales > 1)
+  struct Custom {
+    std::shared_ptr<ObjectiveTerm<T>> term;
+    double weight;
+  };
+  std::vector<Custom> custom_;  ///< user terms (full-resolution level only)
   CoarserLevel coarser_data_;
 };
 

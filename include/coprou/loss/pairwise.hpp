@@ -104,14 +104,12 @@ class PairwiseTerm {
       laplace_nll_forward(r_weighted, sigma_eff, photo_map);
     }
     const Tensor4<T>& photo = cfg.uses_sigma() ? photo_map : r_weighted;  // without σ the map is r itself
-    ensure_shape(geo_weight, dims_of(diff));
-    ensure_shape(geo_map, dims_of(diff));
     const bool sigma_weight = cfg.geometry_weighting == GeometryWeighting::sigma && cfg.uses_sigma();
-    for (Index i = 0; i < diff.size(); ++i) {
-      geo_weight.data()[i] = sigma_weight ? T(1) - sigma_eff.data()[i] : T(1);
-      if (frozen_ && sigma_weight) geo_weight.data()[i] = frozen_geo_weight_.data()[i];
-      geo_map.data()[i] = diff.data()[i] * geo_weight.data()[i];
-    }
+    if (frozen_ && sigma_weight)
+      geo_weight = frozen_geo_weight_;
+    else
+      geometry_weight_forward(sigma_weight ? &sigma_eff : nullptr, diff, geo_weight);
+    weighted_geometry_forward(diff, geo_weight, geo_map);
 
     PairwiseStats s;
     s.photo_mean = masked_mean_forward(photo, mask, cfg.masked_mean);
@@ -165,8 +163,7 @@ class PairwiseTerm {
           }
         }
       });
-    // geometry map = diff · w, w constant
-    for (Index i = 0; i < diff.size(); ++i) d_diff_.data()[i] += d_geo_map_.data()[i] * geo_weight.data()[i];
+    weighted_geometry_backward(geo_weight, d_geo_map_, d_diff_);  // geometry map = diff · w, w constant
 
     const std::array<Index, 3> d3{warp.B, warp.H, warp.W};
     resize_zero(d_Z_, d3);

@@ -44,6 +44,11 @@ struct GradCheckReport {
   double analytic_at_worst = 0, numeric_at_worst = 0;
   double max_abs_analytic = 0, max_abs_numeric = 0;
   double tolerance = 0;
+  struct Entry {
+    int64_t index;
+    double analytic, numeric, error;
+  };
+  std::vector<Entry> wrong;  ///< every checked entry whose error exceeds the tolerance, by index
 
   std::string str() const {
     std::ostringstream os;
@@ -54,6 +59,13 @@ struct GradCheckReport {
       os << ", worst at [" << worst_index << "] analytic " << analytic_at_worst << " numeric " << numeric_at_worst;
     os << ", max|analytic| " << max_abs_analytic << ", max|numeric| " << max_abs_numeric;
     if (all_zero) os << " — the analytic gradient is all zero";
+    if (!wrong.empty()) {
+      os << "; " << wrong.size() << " wrong entr" << (wrong.size() == 1 ? "y" : "ies") << ":";
+      const size_t shown = std::min<size_t>(wrong.size(), 10);
+      for (size_t k = 0; k < shown; ++k)
+        os << " [" << wrong[k].index << "] analytic " << wrong[k].analytic << " numeric " << wrong[k].numeric;
+      if (shown < wrong.size()) os << " ...";
+    }
     return os.str();
   }
 };
@@ -116,6 +128,7 @@ GradCheckReport check_gradient(const std::string& name, double* x, int64_t n, co
   for (size_t k = 0; k < entries.size(); ++k) {
     const double a = analytic[entries[k]], nu = numeric[k];
     const double err = std::abs(a - nu) / std::max({std::abs(a), std::abs(nu), floor});
+    if (!(err <= opts.tolerance)) r.wrong.push_back({entries[k], a, nu, err});
     if (err > r.max_error || r.worst_index < 0) {
       if (err >= r.max_error) {
         r.max_error = err;
