@@ -6,6 +6,9 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <string>
 #include <vector>
 
 #include "coprou/core/error.hpp"
@@ -91,6 +94,71 @@ inline Image8 enlarge(const Image8& src, int factor) {
   for (int y = 0; y < out.height; ++y)
     for (int x = 0; x < out.width; ++x)
       for (int c = 0; c < src.channels; ++c) out.at(y, x, c) = src.at(y / factor, x / factor, c);
+  return out;
+}
+
+/// A number in a 3×5 pixel font (digits, '.', '-', '+', 'e'), each font pixel `px`×`px`, drawn
+/// into `img` at (x, y) (top left) in black; returns the width drawn.
+inline int draw_number(Image8& img, int x, int y, const std::string& text, int px) {
+  // rows of 3 bits, top to bottom
+  static const char* glyphs = "0123456789.-+e";
+  static const uint8_t rows[14][5] = {{7, 5, 5, 5, 7}, {2, 6, 2, 2, 7}, {7, 1, 7, 4, 7}, {7, 1, 7, 1, 7},
+                                      {5, 5, 7, 1, 1}, {7, 4, 7, 1, 7}, {7, 4, 7, 5, 7}, {7, 1, 1, 1, 1},
+                                      {7, 5, 7, 5, 7}, {7, 5, 7, 1, 7}, {0, 0, 0, 0, 2}, {0, 0, 7, 0, 0},
+                                      {0, 2, 7, 2, 0}, {7, 5, 7, 4, 7}};
+  int cx = x;
+  for (char ch : text) {
+    const char* at = std::strchr(glyphs, ch);
+    if (ch == '\0' || !at) {
+      cx += 2 * px;
+      continue;
+    }
+    const uint8_t* g = rows[at - glyphs];
+    for (int r = 0; r < 5; ++r)
+      for (int c = 0; c < 3; ++c) {
+        if (!((g[r] >> (2 - c)) & 1)) continue;
+        for (int yy = 0; yy < px; ++yy)
+          for (int xx = 0; xx < px; ++xx) {
+            const int X = cx + c * px + xx, Y = y + r * px + yy;
+            if (X < 0 || Y < 0 || X >= img.width || Y >= img.height) continue;
+            for (int j = 0; j < img.channels; ++j) img.at(Y, X, j) = 0;
+          }
+      }
+    cx += 4 * px;
+  }
+  return cx - x;
+}
+
+/// A compact label for a scale value: 3 significant digits, fixed or exponent notation.
+inline std::string scale_label(double v) {
+  char buf[32];
+  const double a = std::abs(v);
+  if (v == 0 || (a >= 1e-2 && a < 1e4)) std::snprintf(buf, sizeof buf, "%.3g", v);
+  else std::snprintf(buf, sizeof buf, "%.1e", v);
+  return buf;
+}
+
+/// `colorize` with the scale bar's values written beside it (hi at the top, lo at the bottom and
+/// the middle value), so that the picture reads without a caption. `px`: font pixel size.
+inline Image8 colorize_labeled(const std::vector<float>& map, int width, int height, double lo, double hi, int bar,
+                               int px) {
+  const Image8 core = colorize(map, width, height, lo, hi, bar);
+  const std::string labels[3] = {scale_label(hi), scale_label(0.5 * (lo + hi)), scale_label(lo)};
+  size_t longest = 0;
+  for (const auto& l : labels) longest = std::max(longest, l.size());
+  Image8 out;
+  out.width = core.width + 2 * px + int(longest) * 4 * px;
+  out.height = std::max(core.height, 5 * px * 3 + 4);
+  out.channels = 3;
+  out.pixels.assign(size_t(out.width) * size_t(out.height) * 3, 255);
+  for (int y = 0; y < core.height; ++y)
+    std::copy(core.pixels.begin() + long(size_t(y) * size_t(core.width) * 3),
+              core.pixels.begin() + long(size_t(y + 1) * size_t(core.width) * 3),
+              out.pixels.begin() + long(size_t(y) * size_t(out.width) * 3));
+  const int x = core.width + 2 * px, h = 5 * px;
+  draw_number(out, x, 0, labels[0], px);
+  draw_number(out, x, std::max(0, core.height / 2 - h / 2), labels[1], px);
+  draw_number(out, x, std::max(0, core.height - h), labels[2], px);
   return out;
 }
 

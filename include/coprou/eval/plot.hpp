@@ -204,6 +204,48 @@ inline std::string segment_errors_svg(const EvalResult& r, const std::string& ti
   return s + "</svg>\n";
 }
 
+/// Per-axis trajectories: x, y and z [m] of the ground truth and every track's aligned prediction
+/// against the ground-truth frame index, one panel per axis.
+inline std::string trajectory_axes_svg(const std::vector<PlotTrack>& tracks, const std::string& title,
+                                       const std::string& footer) {
+  check(!tracks.empty() && !tracks[0].result->gt.empty(), "plot: no ground truth to draw");
+  static const char* colours[] = {"#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd"};
+  const EvalResult& r0 = *tracks[0].result;
+  const int W = 760, panel_h = 170, H = 60 + 3 * (panel_h + 50) + 20;
+  std::string s = svg::header(W, H);
+  s += svg::text(W / 2.0, 22, title, "middle", 14);
+  const double f1 = std::max<double>(1.0, double(r0.gt.size() - 1));
+  const char* names[3] = {"x [m]", "y [m]", "z [m]"};
+  for (int axis = 0; axis < 3; ++axis) {
+    double lo = 1e300, hi = -1e300;
+    for (const auto& T : r0.gt) lo = std::min(lo, T(axis, 3)), hi = std::max(hi, T(axis, 3));
+    for (const auto& t : tracks)
+      for (const auto& T : t.result->aligned_pred) lo = std::min(lo, T(axis, 3)), hi = std::max(hi, T(axis, 3));
+    const double pad = std::max(0.05 * (hi - lo), 0.5);
+    svg::Frame fr{80, 45.0 + axis * (panel_h + 50), 640, double(panel_h), 0, f1, lo - pad, hi + pad};
+    s += fr.draw(axis == 2 ? "frame" : "", names[axis]);
+    std::vector<std::pair<double, double>> g;
+    for (size_t i = 0; i < r0.gt.size(); ++i) g.emplace_back(fr.px(double(i)), fr.py(r0.gt[i](axis, 3)));
+    s += svg::polyline(g, "#222", 1.5);
+    for (size_t k = 0; k < tracks.size(); ++k) {
+      const EvalResult& r = *tracks[k].result;
+      std::vector<std::pair<double, double>> p;
+      for (size_t i = 0; i < r.aligned_pred.size() && i < r.pred_frames.size(); ++i)
+        p.emplace_back(fr.px(double(r.pred_frames[i])), fr.py(r.aligned_pred[i](axis, 3)));
+      s += svg::polyline(p, colours[k % 5], 1.2);
+    }
+  }
+  double lx = 90;
+  s += svg::line(lx, 36, lx + 20, 36, "#222", 2) + svg::text(lx + 24, 40, "ground truth", "start", 11);
+  lx += 110;
+  for (size_t k = 0; k < tracks.size(); ++k) {
+    s += svg::line(lx, 36, lx + 20, 36, colours[k % 5], 2) + svg::text(lx + 24, 40, tracks[k].label, "start", 11);
+    lx += 34 + 7 * double(tracks[k].label.size());
+  }
+  s += svg::text(W / 2.0, H - 8, footer, "middle", 12);
+  return s + "</svg>\n";
+}
+
 /// `path` gets the trajectory; the segment plot goes beside it as `<path without .svg>_segments.svg`.
 /// Returns both paths. Written atomically.
 inline std::vector<std::string> write_plots(const EvalResult& r, const std::string& path, const std::string& title) {
