@@ -28,4 +28,6 @@ endforeach()
 add_test(NAME torch_objective COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/test_torch_objective.sh ${COPROU_SHARED_DIR})
 add_test(NAME torch_train_step
          COMMAND sh -c "/usr/bin/python3 -c 'import torch, torchvision' 2>/dev/null || { echo 'SKIP: python3-torch / python3-torchvision not installed'; exit 77; }; [ -d '${COPROU_SHARED_DIR}/parity/train-step-s7' ] || { echo 'SKIP: ${COPROU_SHARED_DIR}/parity/train-step-s7 not found'; exit 77; }; exec /usr/bin/python3 ${PROJECT_SOURCE_DIR}/bench/train_step_torch.py check-parity ${COPROU_SHARED_DIR}/parity/train-step-s7 --threads 1")
-set_tests_properties(torch_objective torch_train_step PROPERTIES SKIP_RETURN_CODE 77)
+add_test(NAME convert_checkpoint
+         COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/test_convert_checkpoint.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
+set_tests_properties(torch_objective torch_train_step convert_checkpoint PROPERTIES SKIP_RETURN_CODE 77)
