@@ -18,9 +18,11 @@ namespace cli {
 /// Parsed `--key value` options and `--flag` switches of one subcommand.
 class Args {
  public:
-  /// `value_options` take a value, `flag_options` do not; anything else is an error.
+  /// `value_options` take a value, `flag_options` do not; anything else is an error. An option
+  /// given twice is an error unless it is `repeatable` (then `all` lists its values in order).
   Args(const std::string& command, const std::vector<std::string>& argv,
-       const std::set<std::string>& value_options, const std::set<std::string>& flag_options)
+       const std::set<std::string>& value_options, const std::set<std::string>& flag_options,
+       const std::set<std::string>& repeatable = {})
       : command_(command) {
     for (size_t i = 0; i < argv.size(); ++i) {
       const std::string& a = argv[i];
@@ -39,13 +41,16 @@ class Args {
       }
       if (flag_options.count(key)) {
         if (has_inline) fail(command, ": option --", key, " takes no value");
+        if (flags_.count(key)) fail(command, ": option --", key, " is given twice");
         flags_.insert(key);
       } else if (value_options.count(key)) {
         if (!has_inline) {
           if (i + 1 >= argv.size()) fail(command, ": option --", key, " needs a value");
           value = argv[++i];
         }
+        if (values_.count(key) && !repeatable.count(key)) fail(command, ": option --", key, " is given twice");
         values_[key] = value;
+        all_[key].push_back(value);
       } else {
         fail(command, ": unknown option --", key, " (see coprou ", command, " --help)");
       }
@@ -54,6 +59,11 @@ class Args {
   bool help() const { return help_; }
   bool has(const std::string& key) const { return values_.count(key) > 0 || flags_.count(key) > 0; }
   bool flag(const std::string& key) const { return flags_.count(key) > 0; }
+  /// Every value of a repeatable option, in the order given (empty when absent).
+  std::vector<std::string> all(const std::string& key) const {
+    auto it = all_.find(key);
+    return it == all_.end() ? std::vector<std::string>() : it->second;
+  }
   std::string get(const std::string& key, const std::string& fallback) const {
     auto it = values_.find(key);
     return it == values_.end() ? fallback : it->second;
@@ -81,6 +91,7 @@ class Args {
  private:
   std::string command_;
   std::map<std::string, std::string> values_;
+  std::map<std::string, std::vector<std::string>> all_;
   std::set<std::string> flags_;
   bool help_ = false;
 };

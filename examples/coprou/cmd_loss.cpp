@@ -14,22 +14,29 @@
 
 namespace {
 
-const char* kHelp =
-    "usage: coprou loss --preset NAME --inputs DIR [--out DIR] [--dtype float64|float32]\n"
-    "                   [--set KEY=VALUE ...]\n\n"
-    "Evaluates the CoProU objective on the .npy files of DIR (tgt_img, ref_img_k, intrinsics,\n"
-    "tgt_depth, tgt_sigma, ref_depth_k, ref_sigma_k, pose_k, pose_inv_k; k = 0, 1, ...) and prints\n"
-    "{\"photometric\": ..., \"geometry\": ..., \"smoothness\": ..., \"total\": ...}.\n"
-    "  --preset    coprou-official | coprou-paper | single-uncertainty | sc-depth\n"
-    "  --out DIR   write d_<name>.npy (the gradient of total) for every differentiable input\n"
-    "  --dtype     arithmetic precision (default float64); gradients are written in it\n"
-    "  --terms     also print each pairwise term (photometric, geometry, in-image and mask\n"
-    "              counts, as the reference's expected.json) and each frame's smoothness\n"
-    "  --set K=V   override one switch of the preset (comma-separated list allowed), e.g.\n"
-    "              --set sampling=exact,masked_mean=plain   keys: sampling rotation uncertainty\n"
-    "              geometry_weighting self_mask auto_mask clamp_l1 with_ssim masked_mean\n"
-    "              fraction_threshold count_threshold alpha ssim_c1 ssim_c2 w_photo w_geo\n"
-    "              w_smooth min_depth\n";
+std::string help_text() {
+  std::string keys;
+  size_t col = 14;
+  for (const auto& k : coprou::LossConfig::option_names()) {  // the config's own list
+    if (col + k.size() + 1 > 98) keys += "\n              ", col = 14;
+    keys += " " + k;
+    col += k.size() + 1;
+  }
+  return "usage: coprou loss --preset NAME --inputs DIR [--out DIR] [--dtype float64|float32]\n"
+         "                   [--set KEY=VALUE ...]\n\n"
+         "Evaluates the CoProU objective on the .npy files of DIR (tgt_img, ref_img_k, intrinsics,\n"
+         "tgt_depth, tgt_sigma, ref_depth_k, ref_sigma_k, pose_k, pose_inv_k; k = 0, 1, ...) and prints\n"
+         "{\"photometric\": ..., \"geometry\": ..., \"smoothness\": ..., \"total\": ...}.\n"
+         "  --preset    coprou-official | coprou-paper | single-uncertainty | sc-depth\n"
+         "  --out DIR   write d_<name>.npy (the gradient of total) for every differentiable input\n"
+         "  --dtype     arithmetic precision (default float64); gradients are written in it\n"
+         "  --terms     also print each pairwise term (photometric, geometry, in-image and mask\n"
+         "              counts, as the reference's expected.json) and each frame's smoothness\n"
+         "  --set K=V   override one switch of the preset; repeat it or give a comma-separated list,\n"
+         "              applied in order, e.g. --set sampling=exact --set masked_mean=plain\n"
+         "              keys:" +
+         keys + "\n";
+}
 
 bool file_exists(const std::string& p) { return std::filesystem::is_regular_file(p); }
 bool dir_exists(const std::string& p) { return std::filesystem::is_directory(p); }
@@ -169,18 +176,19 @@ int run_typed(const coprou::LossConfig& cfg, const std::string& dir, const std::
 
 int run_loss(const std::vector<std::string>& argv) {
   using namespace coprou;
-  cli::Args args("loss", argv, {"preset", "inputs", "out", "dtype", "set"}, {"terms"});
+  cli::Args args("loss", argv, {"preset", "inputs", "out", "dtype", "set"}, {"terms"}, {"set"});
   LossConfig cfg = LossConfig::preset_config(args.require("preset"));
-  const std::string overrides = args.get("set", "");
-  size_t start = 0;
-  while (start < overrides.size()) {
-    size_t end = overrides.find(',', start);
-    if (end == std::string::npos) end = overrides.size();
-    const std::string item = overrides.substr(start, end - start);
-    const size_t eq = item.find('=');
-    check(eq != std::string::npos, "loss: --set expects KEY=VALUE, got '", item, "'");
-    cfg.set(item.substr(0, eq), item.substr(eq + 1));
-    start = end + 1;
+  for (const std::string& overrides : args.all("set")) {
+    size_t start = 0;
+    while (start < overrides.size()) {
+      size_t end = overrides.find(',', start);
+      if (end == std::string::npos) end = overrides.size();
+      const std::string item = overrides.substr(start, end - start);
+      const size_t eq = item.find('=');
+      check(eq != std::string::npos, "loss: --set expects KEY=VALUE, got '", item, "'");
+      cfg.set(item.substr(0, eq), item.substr(eq + 1));
+      start = end + 1;
+    }
   }
   const std::string dir = args.require("inputs");
   check(dir_exists(dir), dir, ": input directory does not exist");
@@ -192,6 +200,7 @@ int run_loss(const std::vector<std::string>& argv) {
   fail("loss: --dtype must be float64 or float32, got '", dtype, "'");
 }
 
-coprou::cli::Command reg("loss", "evaluate the CoProU objective on .npy inputs, write its gradients", kHelp, run_loss);
+coprou::cli::Command reg("loss", "evaluate the CoProU objective on .npy inputs, write its gradients", help_text(),
+                         run_loss);
 
 }  // namespace

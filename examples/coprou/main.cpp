@@ -8,18 +8,19 @@
 #include "cli.hpp"
 
 namespace {
-void print_usage() {
-  std::cout << "usage: coprou <command> [options]   (coprou <command> --help for details)\n\ncommands:\n";
+void print_usage(std::ostream& os) {
+  os << "usage: coprou <command> [options]   (coprou <command> --help for details)\n\ncommands:\n";
   for (const auto& kv : coprou::cli::registry())
-    std::cout << "  " << kv.first << std::string(kv.first.size() < 8 ? 8 - kv.first.size() : 1, ' ')
-              << kv.second.summary << "\n";
+    os << "  " << kv.first << std::string(kv.first.size() < 9 ? 9 - kv.first.size() : 1, ' ') << kv.second.summary
+       << "\n";
 }
 }  // namespace
 
 int main(int argc, char** argv) {
   if (argc < 2 || std::string(argv[1]) == "--help" || std::string(argv[1]) == "-h" ||
       std::string(argv[1]) == "help") {
-    print_usage();
+    // asked for: the usage on stdout; a bare `coprou` is an error: the usage on stderr, exit 1
+    print_usage(argc < 2 ? std::cerr : std::cout);
     return argc < 2 ? 1 : 0;
   }
   const std::string name = argv[1];
