@@ -5,9 +5,11 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
+#include <chrono>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <sstream>
 #include <string>
 #include <unistd.h>
@@ -16,6 +18,7 @@
 #include <nlohmann/json.hpp>
 
 #include "coprou/core/rng.hpp"
+#include "coprou/io/safetensors.hpp"
 #include "coprou/train/checkpoint.hpp"
 #include "coprou/train/config.hpp"
 
@@ -36,10 +39,11 @@ struct Run {
   std::string err;
 };
 
-Run coprou_cmd(const std::string& args) {
+Run coprou_cmd(const std::string& args, const std::string& env = "") {
   fs::create_directories(base_dir());
   const std::string err = base_dir() + "/stderr";
-  const std::string cmd = std::string(COPROU_BINARY_DIR) + "/bin/coprou " + args + " >/dev/null 2>'" + err + "'";
+  const std::string cmd = env + (env.empty() ? "" : " ") + std::string(COPROU_BINARY_DIR) + "/bin/coprou " + args +
+                          " >/dev/null 2>'" + err + "'";
   const int rc = std::system(cmd.c_str());
   return Run{WEXITSTATUS(rc), slurp(err)};
 }
@@ -230,4 +234,96 @@ TEST_CASE("train: bad configurations fail with one line naming the key and write
   CHECK(train::config_to_json(train::config_from_json(j, "resolved.json")) == j);
   CHECK(c.loss_config().scales == 3);
   CHECK_FALSE(c.loss_config().auto_mask);
+}
+
+namespace {
+// The model tensors (posenet/…, depthnet/…) of a checkpoint, by name.
+std::map<std::string, std::vector<float>> model_tensors(const std::string& path) {
+  const SafeTensorsFile f = read_safetensors(path);
+  std::map<std::string, std::vector<float>> out;
+  for (const auto& t : f.tensors) {
+    if (t.name.rfind("posenet/", 0) != 0 && t.name.rfind("depthnet/", 0) != 0) continue;
+    if (t.dtype == StDtype::I64) continue;
+    std::vector<float> v(size_t(t.numel()));
+    f.copy_values(t, v.data());
+    out[t.name] = v;
+  }
+  return out;
+}
+}  // namespace
+
+TEST_CASE("train: a non-finite gradient skips the update; too many in a row stop with the last good state",
+          "[train][numerics]") {
+  const std::string cfg = write_config("nan", tiny_config());
+  const std::string a = base_dir() + "/run_nan1", b = base_dir() + "/run_nan3";
+  // one bad step: skipped and logged, the run goes on
+  const Run one = coprou_cmd("train --config '" + cfg + "' --out '" + a + "' --quiet --set checkpoint_every=1", "COPROU_TRAIN_INJECT_NAN=3");
+  INFO(one.err);
+  REQUIRE(one.status == 0);
+  CHECK(slurp(a + "/log.jsonl").find(R"({"step":3,"skipped":"non-finite gradient")") != std::string::npos);
+  CHECK(model_tensors(a + "/checkpoints/" + train::checkpoint_name(3)) ==
+        model_tensors(a + "/checkpoints/" + train::checkpoint_name(2)));  // no update at step 3
+  CHECK(model_tensors(a + "/checkpoints/" + train::checkpoint_name(4)) !=
+        model_tensors(a + "/checkpoints/" + train::checkpoint_name(3)));
+  CHECK(fs::exists(a + "/final/posenet.safetensors"));
+  // resuming after the skipped step (AdamW made one update fewer than the steps) gives the same run
+  const std::string a2 = base_dir() + "/run_nan1_resumed";
+  REQUIRE(coprou_cmd("train --config '" + cfg + "' --out '" + a2 + "' --quiet --set checkpoint_every=1 --stop-after 4",
+                     "COPROU_TRAIN_INJECT_NAN=3")
+              .status == 0);
+  REQUIRE(coprou_cmd("train --config '" + cfg + "' --out '" + a2 + "' --quiet --set checkpoint_every=1 --resume").status == 0);
+  CHECK(slurp(a2 + "/final/posenet.safetensors") == slurp(a + "/final/posenet.safetensors"));
+  // three in a row with max_bad_steps 3: stop, one line, a checkpoint holding step 2's weights
+  const Run three = coprou_cmd("train --config '" + cfg + "' --out '" + b + "' --quiet --set checkpoint_every=1 --set max_bad_steps=3",
+                               "COPROU_TRAIN_INJECT_NAN=3,4,5");
+  CHECK(three.status == 1);
+  // a line per skipped step, then the one error line, last
+  CHECK(three.err.find("step 4 skipped: non-finite gradient (2 in a row)") != std::string::npos);
+  const std::string last_line = three.err.substr(three.err.rfind('\n', three.err.size() - 2) + 1);
+  CHECK(last_line.rfind("coprou: error: train: 3 consecutive steps had a non-finite loss or gradient (up to step 5)", 0) == 0);
+  CHECK_FALSE(fs::exists(b + "/final"));
+  CHECK(model_tensors(b + "/checkpoints/" + train::checkpoint_name(5)) ==
+        model_tensors(b + "/checkpoints/" + train::checkpoint_name(2)));
+}
+
+TEST_CASE("train: killed with SIGKILL at any point, then resumed, equals the uninterrupted run", "[train][resume]") {
+  const std::string cfg = write_config("kill", tiny_config());
+  const std::string a = base_dir() + "/run_kill_ref";
+  const auto t0 = std::chrono::steady_clock::now();
+  REQUIRE(coprou_cmd("train --config '" + cfg + "' --out '" + a + "' --quiet --set checkpoint_every=1").status == 0);
+  const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const std::string ref_pose = slurp(a + "/final/posenet.safetensors"), ref_depth = slurp(a + "/final/depthnet.safetensors");
+  REQUIRE(!ref_pose.empty());
+  int killed = 0;
+  for (double f : {0.15, 0.4, 0.65, 0.9}) {
+    const std::string b = base_dir() + "/run_kill_" + std::to_string(int(f * 100));
+    const std::string cmd = std::string(COPROU_BINARY_DIR) + "/bin/coprou train --config '" + cfg + "' --out '" + b +
+                            "' --quiet --set checkpoint_every=1 >/dev/null 2>&1 & pid=$!; sleep " +
+                            std::to_string(f * wall) + "; kill -9 $pid 2>/dev/null && echo killed; wait $pid";
+    const std::string marker = base_dir() + "/killed";
+    std::system(("(" + cmd + ") > '" + marker + "' 2>/dev/null").c_str());
+    killed += slurp(marker).find("killed") != std::string::npos;
+    INFO("killed at " << f << " of " << wall << " s");
+    const Run r = coprou_cmd("train --config '" + cfg + "' --out '" + b + "' --quiet --resume --set checkpoint_every=1");
+    INFO(r.err);
+    REQUIRE(r.status == 0);
+    CHECK(slurp(b + "/final/posenet.safetensors") == ref_pose);
+    CHECK(slurp(b + "/final/depthnet.safetensors") == ref_depth);
+    CHECK(logged_totals(b + "/log.jsonl") == logged_totals(a + "/log.jsonl"));
+  }
+  CHECK(killed >= 2);  // most kills landed inside the run
+
+  // a latest checkpoint that does not read (truncated) is reported; the previous one is used
+  const std::string c = base_dir() + "/run_kill_truncated";
+  fs::copy(a, c, fs::copy_options::recursive);
+  fs::remove_all(c + "/final");
+  const std::string last = c + "/checkpoints/" + train::checkpoint_name(6);
+  const std::string bytes = slurp(last);
+  std::ofstream(last, std::ios::binary | std::ios::trunc) << bytes.substr(0, bytes.size() / 2);
+  const Run r = coprou_cmd("train --config '" + cfg + "' --out '" + c + "' --quiet --resume --set checkpoint_every=1");
+  INFO(r.err);
+  REQUIRE(r.status == 0);
+  CHECK(r.err.find("cannot resume from") != std::string::npos);
+  CHECK(r.err.find("step_00000006.safetensors") != std::string::npos);
+  CHECK(slurp(c + "/final/posenet.safetensors") == ref_pose);
 }

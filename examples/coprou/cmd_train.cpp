@@ -3,13 +3,17 @@
 //   (train/model.hpp) → one step (train/step.hpp) → AdamW (nn/optim.hpp) → checkpoints
 //   (train/checkpoint.hpp) and validation (train/validate.hpp).
 // Read it top to bottom as the training loop of the paper, minus the GPU.
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <limits>
+#include <set>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -114,7 +118,8 @@ int run_train(const std::vector<std::string>& argv_in) {
   const train::TrainConfig cfg = train::config_from_json(raw, config_path);
   const LossConfig loss = cfg.loss_config();
   const std::string run_dir = args.get("out", "runs/" + fs::path(config_path).stem().string());
-  const bool resume = args.flag("resume"), quiet = args.flag("quiet");
+  bool resume = args.flag("resume");
+  const bool quiet = args.flag("quiet");
   const long long stop_after = args.get_int("stop-after", -1);
   const std::string resolved = train::config_to_json(cfg).dump(2) + "\n";
 
@@ -162,10 +167,32 @@ int run_train(const std::vector<std::string>& argv_in) {
   fs::create_directories(run_dir + "/checkpoints");
   const std::string log_path = run_dir + "/log.jsonl";
   int64_t step = 0;
+  std::vector<std::string> ckpts = train::list_checkpoints(run_dir + "/checkpoints");
+  if (resume && ckpts.empty()) {
+    // Stopped (or killed) before the first checkpoint: the run restarts from its seed, which
+    // draws the same initial weights, if it is this configuration's run.
+    std::error_code ec;
+    if (fs::exists(run_dir + "/config.json", ec) && read_file_text(run_dir + "/config.json") != resolved)
+      fail(run_dir, "/config.json: the run was started with another configuration");
+    std::cerr << "coprou train: " << run_dir << " has no checkpoint yet; starting it from step 0\n";
+    resume = false;
+    fs::remove(log_path, ec);
+  }
   if (resume) {
-    const std::string ckpt = train::latest_checkpoint(run_dir + "/checkpoints");
-    if (ckpt.empty()) fail(run_dir, "/checkpoints: no checkpoint to resume from");
-    const train::CheckpointInfo info = train::load_checkpoint(ckpt, model, opt);
+    // The newest checkpoint that reads; one that does not (a disk fault: writes are atomic) is
+    // reported and the previous one is used.
+    std::string ckpt;
+    train::CheckpointInfo info;
+    for (auto it = ckpts.rbegin(); it != ckpts.rend() && ckpt.empty(); ++it) {
+      try {
+        info = train::load_checkpoint(*it, model, opt);
+        ckpt = *it;
+      } catch (const Error& e) {
+        std::cerr << "coprou train: warning: cannot resume from " << *it << " (" << e.what()
+                  << "); trying the previous checkpoint\n";
+      }
+    }
+    if (ckpt.empty()) fail(run_dir, "/checkpoints: none of the ", ckpts.size(), " checkpoints can be read");
     if (info.config_json != resolved)
       fail(ckpt, ": the checkpoint was written with another configuration (see ", run_dir, "/config.json)");
     step = info.step;
@@ -205,6 +232,19 @@ int run_train(const std::vector<std::string>& argv_in) {
     }
   };
 
+  // Fault injection for the tests of the non-finite guard (docs/training.md): a NaN in one
+  // gradient at the listed steps (1-based), e.g. COPROU_TRAIN_INJECT_NAN=3,4.
+  std::set<int64_t> inject_nan;
+  if (const char* e = std::getenv("COPROU_TRAIN_INJECT_NAN")) {
+    std::stringstream ss(e);
+    std::string item;
+    while (std::getline(ss, item, ','))
+      if (!item.empty()) inject_nan.insert(parse_integer(item, "COPROU_TRAIN_INJECT_NAN"));
+  }
+  int64_t bad_run = 0;  // consecutive steps skipped for a non-finite loss or gradient
+  std::vector<T> buffers_before;
+  std::vector<int64_t> counters_before;
+
   bool interrupted = false;
   while (step < total_steps) {
     if (g_stop_signal || step == stop_after) {
@@ -223,15 +263,55 @@ int run_train(const std::vector<std::string>& argv_in) {
     in.tgt = &batch.tgt;
     in.refs = {&batch.refs[0], &batch.refs[1]};
     in.intrinsics = &batch.intrinsics;
+    // The BatchNorm buffers move in every forward; a skipped step puts them back (a NaN batch
+    // must not poison the running statistics).
+    buffers_before.clear();
+    counters_before.clear();
+    model.visit("", nn::ParamVisitor<T>([&](nn::ParamRef<T>& r) {
+      if (r.kind == nn::ParamKind::buffer) buffers_before.insert(buffers_before.end(), r.value, r.value + r.size);
+      if (r.kind == nn::ParamKind::counter) counters_before.push_back(*r.count);
+    }));
     const LossValues v = (step < cfg.uncertainty_warmup_steps ? warmup_trainer : trainer).run(model, in);
-    if (!std::isfinite(v.total)) fail("train: the loss became ", v.total, " at step ", step, " (lower lr?)");
-    if (cfg.grad_clip > 0) nn::clip_grad_norm<T>(model, cfg.grad_clip);
-    opt.lr_scale = schedule.factor(step);
-    opt.step(model);
-    ++step;
-    progress.update(step, v);
-    if (step % cfg.log_every == 0 || step == total_steps)
-      log << train_report::step_json(step, v, opt.lr_for("depthnet/"), progress).dump() << "\n" << std::flush;
+    if (inject_nan.count(step + 1))
+      model.visit("", nn::ParamVisitor<T>([](nn::ParamRef<T>& r) {
+        if (r.kind == nn::ParamKind::parameter) r.grad[0] = std::numeric_limits<T>::quiet_NaN();
+      }));
+    // A non-finite loss or gradient: no update (the batch counts as used), logged; after
+    // max_bad_steps in a row, stop with a checkpoint of the last good state.
+    const bool loss_ok = std::isfinite(v.total);
+    const bool finite = loss_ok && nn::gradients_finite<T>(model);
+    if (!finite) {
+      size_t at = 0, ct = 0;
+      model.visit("", nn::ParamVisitor<T>([&](nn::ParamRef<T>& r) {
+        if (r.kind == nn::ParamKind::buffer) {
+          std::copy(buffers_before.begin() + long(at), buffers_before.begin() + long(at) + r.size, r.value);
+          at += size_t(r.size);
+        }
+        if (r.kind == nn::ParamKind::counter) *r.count = counters_before[ct++];
+      }));
+      ++bad_run;
+      const std::string what = loss_ok ? "gradient" : "loss";
+      log << nlohmann::ordered_json{{"step", step + 1}, {"skipped", "non-finite " + what}, {"total", v.total}}.dump()
+          << "\n" << std::flush;
+      progress.message("step " + std::to_string(step + 1) + " skipped: non-finite " + what + " (" +
+                       std::to_string(bad_run) + " in a row)");
+      if (bad_run >= cfg.max_bad_steps) {
+        checkpoint(step + 1);
+        fail("train: ", bad_run, " consecutive steps had a non-finite loss or gradient (up to step ", step + 1,
+             "); stopped with the last good weights in ", run_dir, "/checkpoints/", train::checkpoint_name(step + 1),
+             " (lower lr, set grad_clip, or check the data)");
+      }
+      ++step;
+    } else {
+      bad_run = 0;
+      if (cfg.grad_clip > 0) nn::clip_grad_norm<T>(model, cfg.grad_clip);
+      opt.lr_scale = schedule.factor(step);
+      opt.step(model);
+      ++step;
+      progress.update(step, v);
+      if (step % cfg.log_every == 0 || step == total_steps)
+        log << train_report::step_json(step, v, opt.lr_for("depthnet/"), progress).dump() << "\n" << std::flush;
+    }
     if (cfg.checkpoint_every > 0 && step % cfg.checkpoint_every == 0) checkpoint(step);
     if (cfg.validate_every > 0 && step % cfg.validate_every == 0 && step < total_steps) validate(step);
   }

@@ -192,5 +192,16 @@ double clip_grad_norm(Module& module, double max_norm) {
   return norm;
 }
 
+/// Whether every parameter gradient is finite (no NaN, no ±Inf): the check before an update.
+template <typename T, typename Module>
+bool gradients_finite(Module& module) {
+  bool ok = true;
+  module.visit("", ParamVisitor<T>([&](ParamRef<T>& r) {
+    if (r.kind != ParamKind::parameter || !ok) return;
+    ok = Eigen::Map<const Eigen::Array<T, Eigen::Dynamic, 1>>(r.grad, r.size).allFinite();
+  }));
+  return ok;
+}
+
 }  // namespace nn
 }  // namespace coprou

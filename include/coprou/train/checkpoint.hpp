@@ -84,22 +84,32 @@ CheckpointInfo load_checkpoint(const std::string& path, VoModel<T>& model, nn::A
   nn::LoadOptions lo;
   lo.ignore_prefix.clear();
   nn::load_weights<T>(state, f, lo);
-  if (opt.steps() != info.step) fail(path, ": optimizer/step is ", opt.steps(), " but the metadata says step ", info.step);
+  // AdamW counts its updates; a step skipped for a non-finite gradient made none, so the count
+  // may trail the training step, never exceed it.
+  if (opt.steps() > info.step || opt.steps() < 0)
+    fail(path, ": optimizer/step is ", opt.steps(), " but the metadata says training step ", info.step);
   return info;
 }
 
-/// The checkpoint with the highest step in `dir`, or "" when there is none.
-inline std::string latest_checkpoint(const std::string& dir) {
+/// The checkpoints in `dir` (step_<N>.safetensors; temporaries of an interrupted write are not
+/// listed), oldest first.
+inline std::vector<std::string> list_checkpoints(const std::string& dir) {
   namespace fs = std::filesystem;
-  std::string best;
-  if (!fs::is_directory(dir)) return best;
   std::vector<std::string> names;
+  if (!fs::is_directory(dir)) return names;
   for (const auto& e : fs::directory_iterator(dir)) {
     const std::string n = e.path().filename().string();
     if (n.size() == 25 && n.rfind("step_", 0) == 0 && n.substr(13) == ".safetensors") names.push_back(n);
   }
   std::sort(names.begin(), names.end());
-  return names.empty() ? best : (fs::path(dir) / names.back()).string();
+  for (auto& n : names) n = (fs::path(dir) / n).string();
+  return names;
+}
+
+/// The checkpoint with the highest step in `dir`, or "" when there is none.
+inline std::string latest_checkpoint(const std::string& dir) {
+  const std::vector<std::string> all = list_checkpoints(dir);
+  return all.empty() ? std::string() : all.back();
 }
 
 }  // namespace train

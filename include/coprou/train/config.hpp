@@ -8,6 +8,7 @@
 //    "seed": 0, "batch_size": 4, "steps": 1000, "epochs": 0, "checkpoint_every": 500,
 //    "validate_every": 500, "log_every": 1, "preset": "coprou-official", "threads": 0,
 //    "lr": 1e-4, "pose_lr": 0, "weight_decay": 0, "grad_clip": 0, "max_train_seconds": 0,
+//    "max_bad_steps": 5,
 //    "lr_schedule": {"milestones": [], "gamma": 0.5},
 //    "augment": {"flip": true, "scale_crop": 0.15, "keep_original_intrinsics": false},
 //    "loss": {"scales": 1, …any LossConfig option…},
@@ -43,6 +44,7 @@ struct TrainConfig {
   int64_t checkpoint_every = 500, validate_every = 500, log_every = 1;
   int threads = 0;                  ///< 0: OMP_NUM_THREADS / all cores
   double max_train_seconds = 0;     ///< > 0: stop (with a checkpoint) after this much training time
+  int64_t max_bad_steps = 5;        ///< consecutive steps with a non-finite loss or gradient before stopping
   // optimiser (the release's defaults: AdamW lr 1e-4, betas (0.9, 0.999), weight decay 0)
   double lr = 1e-4, pose_lr = 0;    ///< pose_lr 0: the PoseNet uses lr too
   double weight_decay = 0, grad_clip = 0;
@@ -210,6 +212,7 @@ inline TrainConfig config_from_json(const nlohmann::ordered_json& j, const std::
   top.integer("uncertainty_warmup_steps", c.uncertainty_warmup_steps, 0, 1ll << 40);
   top.number("sigma_grad_scale", c.sigma_grad_scale, 0, 1);
   top.number("max_train_seconds", c.max_train_seconds, 0, 1e9);
+  top.integer("max_bad_steps", c.max_bad_steps, 1, 1ll << 40);
   top.number("lr", c.lr, 0, 1);
   top.number("pose_lr", c.pose_lr, 0, 1);
   top.number("weight_decay", c.weight_decay, 0, 10);
@@ -300,6 +303,7 @@ inline nlohmann::ordered_json config_to_json(const TrainConfig& c) {
   j["uncertainty_warmup_steps"] = c.uncertainty_warmup_steps;
   j["sigma_grad_scale"] = c.sigma_grad_scale;
   j["max_train_seconds"] = c.max_train_seconds;
+  j["max_bad_steps"] = c.max_bad_steps;
   j["preset"] = c.preset;
   j["lr"] = c.lr;
   j["pose_lr"] = c.pose_lr;
