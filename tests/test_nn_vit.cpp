@@ -19,6 +19,7 @@
 #include "coprou/core/npy.hpp"
 #include "coprou/core/rng.hpp"
 #include "coprou/io/image.hpp"
+#include "coprou/io/image_prep.hpp"
 #include "coprou/io/image_prep_vit.hpp"
 #include "coprou/io/safetensors.hpp"
 #include "coprou/nn/depthnet.hpp"
@@ -60,14 +61,29 @@ GradCheckOptions opts(double tol = 1e-6, int64_t max_elements = 0) {
   return o;
 }
 
-double g_worst = 0;  // the worst error over every gradient check of this file (printed)
+/// The worst error of the gradient checks of one test case, printed when it ends.
+struct WorstError {
+  std::string what, where;
+  double worst = 0;
+  explicit WorstError(std::string w);
+  ~WorstError();
+};
+WorstError* g_current = nullptr;
+WorstError::WorstError(std::string w) : what(std::move(w)) { g_current = this; }
+WorstError::~WorstError() {
+  std::printf("gradient checks, %s: worst error %.3g (%s)\n", what.c_str(), worst, where.c_str());
+  g_current = nullptr;
+}
 
-#define REQUIRE_GRAD(report)                             \
-  do {                                                   \
-    const auto& rep_ = report;                           \
-    INFO(rep_.str());                                    \
-    g_worst = std::max(g_worst, rep_.max_error);         \
-    CHECK(rep_.ok);                                      \
+#define REQUIRE_GRAD(report)                                          \
+  do {                                                                \
+    const auto& rep_ = report;                                        \
+    INFO(rep_.str());                                                 \
+    if (g_current && rep_.max_error >= g_current->worst) {            \
+      g_current->worst = rep_.max_error;                              \
+      g_current->where = rep_.name;                                   \
+    }                                                                 \
+    CHECK(rep_.ok);                                                   \
   } while (0)
 
 /// VJP check of y = f(x): fwd() recomputes y from the current x; bwd(dy, grad) writes Jᵀdy.
@@ -119,6 +135,7 @@ void check_params(const std::string& name, Module& module, const std::function<c
 // Gradient checks (double)
 
 TEST_CASE("ConvTranspose2d (kernel = stride) gradients and the scatter rule", "[nn][vit][grad]") {
+  WorstError worst("ConvTranspose2d");
   Rng rng(3);
   for (Index k : {2, 4}) {
     nn::ConvTranspose2d<double> ct(3, 2, k);
@@ -153,7 +170,8 @@ TEST_CASE("ConvTranspose2d (kernel = stride) gradients and the scatter rule", "[
   }
 }
 
-TEST_CASE("bilinear align_corners=True: the DPT sizes, values and gradients", "[nn][vit][grad]") {
+TEST_CASE("bilinear align_corners=True: the DPT sizes with values and gradients", "[nn][vit][grad]") {
+  WorstError worst("bilinear align_corners=True");
   Rng rng(5);
   // ×2 of path_1 (step (h−1)/(2h−1)), a fusion resize to the next level, the 14× branch resize,
   // the final resize to another size
@@ -181,6 +199,7 @@ TEST_CASE("bilinear align_corners=True: the DPT sizes, values and gradients", "[
 }
 
 TEST_CASE("ResidualConvUnit and FusionBlock gradients", "[nn][vit][grad]") {
+  WorstError worst("ResidualConvUnit + FusionBlock");
   Rng rng(7);
   nn::ConvScratch<double> cols;
   {
@@ -235,7 +254,8 @@ TEST_CASE("ResidualConvUnit and FusionBlock gradients", "[nn][vit][grad]") {
   }
 }
 
-TEST_CASE("DptHead end to end on a 2×3 token grid: feature and parameter gradients", "[nn][vit][grad]") {
+TEST_CASE("DptHead end to end on a 2x3 token grid: feature and parameter gradients", "[nn][vit][grad]") {
+  WorstError worst("DptHead end to end");
   Rng rng(13);
   nn::DptHead<double> head(6, 4, {{2, 3, 4, 5}}, 3);
   randomize(head, rng, 0.6);
@@ -278,8 +298,11 @@ TEST_CASE("DptHead end to end on a 2×3 token grid: feature and parameter gradie
                        std::copy(dfeat[size_t(k)].data(), dfeat[size_t(k)].data() + dfeat[size_t(k)].size(), g);
                      }, opts(1e-5)));
   }
-  GradCheckOptions o = opts(1e-5, 24);
-  o.step = 1e-5;  // the Σ-branch gradients are small next to D's: a larger step keeps rounding out
+  // The Σ-branch parameter gradients are small next to D's: the central difference is limited by
+  // the forward's rounding (≈ 2e-13 absolute on this scalar), about 1e-5 relative at step 1e-5.
+  // A wrong gradient is off by far more (the planted 2 % case below).
+  GradCheckOptions o = opts(1e-4, 24);
+  o.step = 1e-5;
   check_params("head", head, fwd, [&](const Tensor4<double>& dy) { bwd(dy, {{nullptr, nullptr, nullptr, nullptr}}); },
                o, "refinenet4.resConfUnit1.");
 }
@@ -307,14 +330,10 @@ TEST_CASE("a wrong head gradient fails the check", "[nn][vit][grad]") {
   CHECK_FALSE(zero.ok);
 }
 
-TEST_CASE("gradient checks: worst error", "[nn][vit][grad][.report]") {
-  std::printf("worst gradient-check error so far: %.3g\n", g_worst);
-}
-
 // ---------------------------------------------------------------------------------------------
 // Input preparation
 
-TEST_CASE("released ViT network size (ensure_multiple_of 14, lower_bound)", "[vit][io]") {
+TEST_CASE("released ViT network size: multiples of 14 with the lower bound S", "[vit][io]") {
   using P = std::pair<int, int>;
   CHECK(vit_net_size(416, 128, 256) == P(826, 266));
   CHECK(vit_net_size(832, 256, 256) == P(826, 266));
@@ -323,7 +342,7 @@ TEST_CASE("released ViT network size (ensure_multiple_of 14, lower_bound)", "[vi
   CHECK(vit_net_size(364, 112, 256) == P(826, 266));
 }
 
-TEST_CASE("INTER_AREA resize: copy, integer shrink is a box mean, growth keeps constants", "[vit][io]") {
+TEST_CASE("INTER_AREA resize: a copy at the same size and a box mean for integer shrinking and constants kept when growing", "[vit][io]") {
   std::vector<float> src(4 * 6), dst(2 * 3);
   for (size_t i = 0; i < src.size(); ++i) src[i] = float(i);
   resize_area_f32(src.data(), 6, 4, 1, 3, 2, dst.data());
@@ -424,7 +443,21 @@ void run_parity() {
   const auto t0 = std::chrono::steady_clock::now();
   net.forward(x, 128, 416, cache, tap);
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  std::printf("[%s] forward 364x112 → 416x128: %.2f s\n", tname, secs);
+  std::printf("[%s] forward 364x112 → 416x128 (first call, with taps): %.2f s\n", tname, secs);
+  if (f32) {  // a second call reuses every buffer: the backbone and the head timed apart
+    nn::VitDepthNetCache<T> again;
+    const auto t1 = std::chrono::steady_clock::now();
+    net.pretrained.forward(x, again.vit);
+    const auto t2 = std::chrono::steady_clock::now();
+    net.depth_head.forward(again.vit.feat, 128, 416, again.head);
+    const auto t3 = std::chrono::steady_clock::now();
+    std::printf("[%s] second call: ViT %.2f s, head %.2f s (%d threads)\n", tname,
+                std::chrono::duration<double>(t2 - t1).count(), std::chrono::duration<double>(t3 - t2).count(),
+                max_threads());
+    const Diff same = diff(again.head.out.data(),
+                           std::vector<double>(cache.head.out.data(), cache.head.out.data() + cache.head.out.size()));
+    CHECK(same.max_abs == 0.0);  // the same result from reused buffers
+  }
 
   auto compare = [&](const std::string& file, const T* data, Index n, double tol) {
     const NpyArray want = read_npy(kDir + "/expected_intermediate/" + file + ".npy");
@@ -570,9 +603,9 @@ TEST_CASE("position embedding: float32 bicubic variants against pos_embed_added.
   }
 }
 
-TEST_CASE("DepthNet ViT-S/14 + DPT parity, float32", "[vit][parity]") { run_parity<float>(); }
+TEST_CASE("DepthNet ViT-S/14 + DPT parity: float32", "[vit][parity]") { run_parity<float>(); }
 
-TEST_CASE("DepthNet ViT-S/14 + DPT parity, float64", "[vit][parity]") { run_parity<double>(); }
+TEST_CASE("DepthNet ViT-S/14 + DPT parity: float64", "[vit][parity]") { run_parity<double>(); }
 
 TEST_CASE("ViT DepthNet weights: safetensors round trip with the released names", "[vit][parity]") {
   require_folder();
@@ -620,5 +653,44 @@ TEST_CASE("coprou depth --arch vits-dpt reproduces the parity run", "[vit][cli]"
   // errors: one line, non-zero exit
   CHECK(std::system((base + " --arch vit --out " + dir + " 2>/dev/null").c_str()) != 0);
   CHECK(std::system((base + " --arch vits-dpt --net-size 360x112 --out " + dir + " 2>/dev/null").c_str()) != 0);
+  std::remove(weights.c_str());
+}
+
+TEST_CASE("coprou depth --arch resnet equals the CNN DepthNet run directly", "[vit][cli]") {
+  require_folder();
+  const std::string tool = std::string(COPROU_BINARY_DIR) + "/bin/coprou";
+  if (!fixtures_skip::exists(tool)) fixtures_skip::skip(tool + " not built");
+  nn::DepthNet<float> net(0.25, 1);
+  Rng rng(23);
+  net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
+    if (r.kind == nn::ParamKind::counter) return;
+    const bool var = r.name.find("running_var") != std::string::npos;
+    const bool mean = r.name.find("running_mean") != std::string::npos;
+    for (int64_t i = 0; i < r.size; ++i)
+      r.value[i] = var ? float(0.5 + rng.uniform()) : mean ? float(rng.uniform(-0.1, 0.1)) : float(rng.uniform(-0.2, 0.2));
+  }));
+  const std::string dir = std::string(COPROU_BINARY_DIR) + "/test_nn_vit_depth_resnet";
+  const std::string weights = dir + ".safetensors";
+  nn::save_weights<float>(net, weights);
+  const std::string cmd = tool + " depth --weights " + weights + " --arch resnet --image " + kDir +
+                          "/image.png --net-size 192x64 --out-size 200x60 --out " + dir + " >/dev/null";
+  REQUIRE(std::system(cmd.c_str()) == 0);
+  // the same run here: (x/255 − 0.45)/0.225 of the bilinearly resized image, evaluation mode,
+  // the sigmoid maps resized (align_corners) to the output size, then depth
+  const Image8 img = resize_image_bilinear(read_image(kDir + "/image.png"), 192, 64);
+  Tensor4<float> x(1, 3, 64, 192), up, depth, sigma;
+  normalize_image(img, x.data());
+  net.set_training(false);
+  nn::DepthNetCache<float> cache;
+  net.forward(x, cache);
+  nn::upsample_bilinear_forward(cache.output(0), up, 60, 200, true);
+  nn::split_depth_sigma_forward(up, depth, sigma);
+  const NpyArray d = read_npy(dir + "/depth.npy"), s = read_npy(dir + "/sigma.npy");
+  REQUIRE(d.shape == std::vector<int64_t>({1, 1, 60, 200}));
+  std::vector<double> dv(depth.data(), depth.data() + depth.size()), sv(sigma.data(), sigma.data() + sigma.size());
+  const Diff dd = diff(d.values.data(), dv), ds = diff(s.values.data(), sv);
+  std::printf("[coprou depth --arch resnet] vs direct: D max rel %.3g, Sigma max abs %.3g\n", dd.max_rel, ds.max_abs);
+  CHECK(dd.max_rel <= 1e-4);  // the tool is built with -march=native: float rounding differs
+  CHECK(ds.max_abs <= 1e-4);
   std::remove(weights.c_str());
 }

@@ -33,8 +33,9 @@ inline std::pair<int, int> vit_net_size(int W0, int H0, int S, int multiple = 14
 /// OpenCV's INTER_AREA resize of interleaved float32 pixels (HWC, `channels` per pixel):
 /// a copy at the same size; the coverage-weighted mean of the source area when both sides
 /// shrink; otherwise a separable 2-tap interpolation with OpenCV's INTER_AREA coefficients
-/// (f = (j+1) − (i0+1)/s, f ≤ 0 → 0, else its fractional part). The shrinking case uses float64
-/// accumulation of float32 weights; it is not checked against OpenCV here.
+/// (f = (j+1) − (i0+1)/s, f ≤ 0 → 0, else its fractional part) in float32. The shrinking case
+/// accumulates in float64. Written from the description in the parity folder's README §3.1;
+/// not checked against OpenCV itself (the parity image is used at its own size).
 inline void resize_area_f32(const float* src, int W0, int H0, int channels, int W, int H, float* dst) {
   check(W > 0 && H > 0, "resize_area: empty output size");
   if (W == W0 && H == H0) {
@@ -42,43 +43,67 @@ inline void resize_area_f32(const float* src, int W0, int H0, int channels, int 
     return;
   }
   const double sx = double(W0) / W, sy = double(H0) / H;
-  struct Tap {
-    int i;
-    float w;
-  };
-  // per output index of one axis: the source taps and their weights
-  auto axis = [](int n_in, int n_out, double s, bool shrink) {
-    std::vector<std::vector<Tap>> taps(static_cast<size_t>(n_out));
-    for (int j = 0; j < n_out; ++j) {
-      if (shrink) {
+  if (sx >= 1 && sy >= 1) {  // shrinking both ways: the coverage-weighted mean of the source area
+    struct Tap {
+      int i;
+      double w;
+    };
+    auto axis = [](int n_in, int n_out, double s) {
+      std::vector<std::vector<Tap>> taps(static_cast<size_t>(n_out));
+      for (int j = 0; j < n_out; ++j) {
         const double lo = j * s, hi = (j + 1) * s;
         for (int i = int(std::floor(lo)); i < n_in && i < hi; ++i) {
           const double cover = std::min(hi, double(i + 1)) - std::max(lo, double(i));
-          if (cover > 0) taps[size_t(j)].push_back({i, float(cover / s)});
+          if (cover > 0) taps[size_t(j)].push_back({i, cover / s});
         }
-      } else {
-        int i0 = int(std::floor(j * s));
-        float f = float((j + 1) - (i0 + 1) / s);
-        f = f <= 0 ? 0.f : f - std::floor(f);
-        if (i0 < 0) i0 = 0, f = 0;
-        if (i0 >= n_in - 1) i0 = n_in - 1, f = 0;
-        taps[size_t(j)].push_back({i0, 1.f - f});
-        if (f != 0) taps[size_t(j)].push_back({i0 + 1, f});
       }
+      return taps;
+    };
+    const auto tx = axis(W0, W, sx), ty = axis(H0, H, sy);
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x)
+        for (int c = 0; c < channels; ++c) {
+          double acc = 0;
+          for (const Tap& a : ty[size_t(y)])
+            for (const Tap& b : tx[size_t(x)]) acc += a.w * b.w * src[(size_t(a.i) * W0 + b.i) * channels + c];
+          dst[(size_t(y) * W + x) * channels + c] = float(acc);
+        }
+    return;
+  }
+  // a side grows: OpenCV's separable 2-tap pass with INTER_AREA coefficients in float32,
+  // rows first (S[i0]·(1 − f) + S[i0+1]·f), then columns
+  struct Lerp {
+    int i0, i1;
+    float f;
+  };
+  auto axis = [](int n_in, int n_out, double s) {
+    std::vector<Lerp> taps(static_cast<size_t>(n_out));
+    for (int j = 0; j < n_out; ++j) {
+      int i0 = int(std::floor(j * s));
+      float f = float((j + 1) - (i0 + 1) / s);
+      f = f <= 0 ? 0.f : f - std::floor(f);
+      if (i0 < 0) i0 = 0, f = 0;
+      if (i0 >= n_in - 1) i0 = n_in - 1, f = 0;
+      taps[size_t(j)] = {i0, std::min(i0 + 1, n_in - 1), f};
     }
     return taps;
   };
-  const bool shrink = sx >= 1 && sy >= 1;
-  const auto tx = axis(W0, W, sx, shrink), ty = axis(H0, H, sy, shrink);
-  for (int y = 0; y < H; ++y)
+  const auto tx = axis(W0, W, sx), ty = axis(H0, H, sy);
+  std::vector<float> rows(size_t(H0) * W * channels);
+  for (int r = 0; r < H0; ++r)
     for (int x = 0; x < W; ++x)
       for (int c = 0; c < channels; ++c) {
-        double acc = 0;
-        for (const Tap& a : ty[size_t(y)])
-          for (const Tap& b : tx[size_t(x)])
-            acc += double(a.w) * b.w * src[(size_t(a.i) * W0 + b.i) * channels + c];
-        dst[(size_t(y) * W + x) * channels + c] = float(acc);
+        const Lerp& t = tx[size_t(x)];
+        const float* row = src + size_t(r) * W0 * channels;
+        rows[(size_t(r) * W + x) * channels + c] = row[t.i0 * channels + c] * (1.f - t.f) + row[t.i1 * channels + c] * t.f;
       }
+  for (int y = 0; y < H; ++y) {
+    const Lerp& t = ty[size_t(y)];
+    const float* r0 = rows.data() + size_t(t.i0) * W * channels;
+    const float* r1 = rows.data() + size_t(t.i1) * W * channels;
+    float* out = dst + size_t(y) * W * channels;
+    for (int i = 0; i < W * channels; ++i) out[i] = r0[i] * (1.f - t.f) + r1[i] * t.f;
+  }
 }
 
 /// The released ViT input of an RGB image resized to W×H: [3, H, W] planes at `out`, computed
