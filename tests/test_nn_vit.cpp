@@ -330,6 +330,156 @@ TEST_CASE("a wrong head gradient fails the check", "[nn][vit][grad]") {
   CHECK_FALSE(zero.ok);
 }
 
+TEST_CASE("DptHead backward accumulates into the parameter and feature gradients", "[nn][vit][grad]") {
+  Rng rng(19);
+  nn::DptHead<double> head(6, 4, {{2, 3, 4, 5}}, 3);
+  randomize(head, rng, 0.6);
+  std::array<Tensor4<double>, 4> feat, dfeat;
+  for (int k = 0; k < 4; ++k) {
+    feat[size_t(k)].resize(1, 6, 2, 3);
+    fill_uniform(feat[size_t(k)], rng);
+    resize_zero(dfeat[size_t(k)], {1, 6, 2, 3});
+  }
+  nn::DptCache<double> c;
+  head.forward(feat, 28, 42, c);
+  Tensor4<double> d_out(dims_of(c.out));
+  fill_uniform(d_out, rng);
+  const std::array<Tensor4<double>*, 4> df{{&dfeat[0], &dfeat[1], &dfeat[2], &dfeat[3]}};
+  nn::zero_grad<double>(head);
+  head.backward(feat, d_out, df, c);
+  std::vector<double> once;
+  head.visit("", nn::ParamVisitor<double>([&](nn::ParamRef<double>& r) { once.insert(once.end(), r.grad, r.grad + r.size); }));
+  const Tensor4<double> f0 = dfeat[0];
+  head.backward(feat, d_out, df, c);
+  std::vector<double> twice;
+  head.visit("", nn::ParamVisitor<double>([&](nn::ParamRef<double>& r) { twice.insert(twice.end(), r.grad, r.grad + r.size); }));
+  double worst = 0, norm = 0;
+  for (size_t i = 0; i < once.size(); ++i) {
+    worst = std::max(worst, std::abs(twice[i] - 2 * once[i]));
+    norm = std::max(norm, std::abs(once[i]));
+  }
+  CHECK(norm > 0);
+  CHECK(worst <= 1e-12 * norm);
+  for (Index i = 0; i < f0.size(); ++i) CHECK(dfeat[0].data()[i] == Approx(2 * f0.data()[i]).margin(1e-12));
+}
+
+namespace {
+// A direct (loop) ViT forward in double for a tiny configuration: the oracle of the GEMM version.
+std::vector<double> naive_vit_tokens(nn::Vit<double>& v, const Tensor4<double>& x, int block) {
+  const Index d = v.embed_dim, H = x.dimension(2), W = x.dimension(3), p = v.patch, ph = H / p, pw = W / p;
+  const Index n = ph * pw, T = n + 1, nh = v.num_heads, dh = d / nh;
+  const auto& pos = v.pos_embed_for(H, W);
+  std::vector<double> t(size_t(T * d));
+  for (Index c = 0; c < d; ++c) t[size_t(c)] = v.cls_token.data()[c] + pos(0, c);
+  for (Index py = 0; py < ph; ++py)
+    for (Index px = 0; px < pw; ++px)
+      for (Index o = 0; o < d; ++o) {
+        double s = v.patch_embed.bias.value(o);
+        for (Index c = 0; c < 3; ++c)
+          for (Index i = 0; i < p; ++i)
+            for (Index j = 0; j < p; ++j) s += v.patch_embed.weight.value(o, c, i, j) * x(0, c, py * p + i, px * p + j);
+        t[size_t((1 + py * pw + px) * d + o)] = s + pos(1 + py * pw + px, o);
+      }
+  auto ln = [&](const nn::LayerNorm<double>& L, const std::vector<double>& a) {
+    std::vector<double> y(a.size());
+    for (Index r = 0; r < T; ++r) {
+      double m = 0, var = 0;
+      for (Index c = 0; c < d; ++c) m += a[size_t(r * d + c)] / double(d);
+      for (Index c = 0; c < d; ++c) var += std::pow(a[size_t(r * d + c)] - m, 2) / double(d);
+      for (Index c = 0; c < d; ++c)
+        y[size_t(r * d + c)] = (a[size_t(r * d + c)] - m) / std::sqrt(var + 1e-6) * L.weight(c) + L.bias(c);
+    }
+    return y;
+  };
+  auto lin = [&](const nn::Linear<double>& L, const std::vector<double>& a) {
+    std::vector<double> y(size_t(T * L.out));
+    for (Index r = 0; r < T; ++r)
+      for (Index o = 0; o < L.out; ++o) {
+        double s = L.bias(o);
+        for (Index i = 0; i < L.in; ++i) s += a[size_t(r * L.in + i)] * L.weight(o, i);
+        y[size_t(r * L.out + o)] = s;
+      }
+    return y;
+  };
+  for (int b = 0; b <= block; ++b) {
+    const auto& B = v.blocks[size_t(b)];
+    const auto qkv = lin(B.qkv, ln(B.norm1, t));
+    std::vector<double> o(size_t(T * d));
+    for (Index h = 0; h < nh; ++h)
+      for (Index i = 0; i < T; ++i) {
+        std::vector<double> a(static_cast<size_t>(T));
+        double mx = -1e300, sum = 0;
+        for (Index j = 0; j < T; ++j) {
+          double s = 0;
+          for (Index k = 0; k < dh; ++k) s += qkv[size_t(i * 3 * d + h * dh + k)] * qkv[size_t(j * 3 * d + d + h * dh + k)];
+          a[size_t(j)] = s / std::sqrt(double(dh));
+          mx = std::max(mx, a[size_t(j)]);
+        }
+        for (auto& e : a) sum += (e = std::exp(e - mx));
+        for (Index k = 0; k < dh; ++k) {
+          double s = 0;
+          for (Index j = 0; j < T; ++j) s += a[size_t(j)] / sum * qkv[size_t(j * 3 * d + 2 * d + h * dh + k)];
+          o[size_t(i * d + h * dh + k)] = s;
+        }
+      }
+    const auto att = lin(B.proj, o);
+    for (Index i = 0; i < T * d; ++i) t[size_t(i)] += B.ls1(i % d) * att[size_t(i)];
+    auto hid = lin(B.fc1, ln(B.norm2, t));
+    for (auto& z : hid) z = 0.5 * z * (1 + std::erf(z / std::sqrt(2.0)));
+    std::vector<double> m(size_t(T * d));
+    for (Index r = 0; r < T; ++r)
+      for (Index c = 0; c < d; ++c) {
+        double s = B.fc2.bias(c);
+        for (Index i = 0; i < B.fc2.in; ++i) s += hid[size_t(r * B.fc2.in + i)] * B.fc2.weight(c, i);
+        m[size_t(r * d + c)] = s;
+      }
+    for (Index i = 0; i < T * d; ++i) t[size_t(i)] += B.ls2(i % d) * m[size_t(i)];
+  }
+  return ln(v.norm, t);
+}
+}  // namespace
+
+TEST_CASE("Vit forward equals a direct loop implementation on a tiny configuration", "[nn][vit]") {
+  Rng rng(29);
+  // d 8, 2 heads, 4 blocks, patch 2, a 3×3 position grid
+  nn::Vit<double> v(8, 4, 2, 2, 3, 2);
+  v.set_out_indices({{0, 1, 2, 3}});
+  v.pos_embed_float32 = false;
+  randomize(v, rng, 0.5);
+  for (auto& blk : v.blocks)
+    for (Index c = 0; c < 8; ++c) blk.norm1.weight(c) += 1, blk.norm2.weight(c) += 1;
+  for (const auto& hw : std::vector<std::array<Index, 2>>{{6, 6}, {4, 10}}) {
+    Tensor4<double> x(2, 3, hw[0], hw[1]);
+    fill_uniform(x, rng);
+    nn::VitFeatures<double> out;
+    v.forward(x, out);
+    const Index ph = hw[0] / 2, pw = hw[1] / 2, n = ph * pw;
+    for (int k = 0; k < 4; ++k) {
+      Tensor4<double> x0(1, 3, hw[0], hw[1]);  // item 1 alone: the batch loop keeps items apart
+      std::copy(x.data() + 3 * hw[0] * hw[1], x.data() + 6 * hw[0] * hw[1], x0.data());
+      const auto want = naive_vit_tokens(v, x0, k);
+      double worst = 0;
+      for (Index p = 0; p < n; ++p)
+        for (Index c = 0; c < 8; ++c)
+          worst = std::max(worst, std::abs(out.feat[size_t(k)](1, c, p / pw, p % pw) - want[size_t((1 + p) * 8 + c)]));
+      for (Index c = 0; c < 8; ++c) worst = std::max(worst, std::abs(out.cls[size_t(k)](1, c) - want[size_t(c)]));
+      INFO(hw[0] << "x" << hw[1] << " block " << k << ": max abs " << worst);
+      CHECK(worst < 1e-12);
+    }
+  }
+  // a 3×3 patch grid on a square image is the released early return: the embedding unchanged
+  const auto& same = v.pos_embed_for(6, 6);
+  double worst = 0;
+  for (Index i = 0; i < same.size(); ++i) worst = std::max(worst, std::abs(same.data()[i] - v.pos_embed.data()[i]));
+  CHECK(worst == 0.0);
+  // bicubic weights sum to 1: a constant grid stays constant after the resize
+  for (Index i = 8; i < v.pos_embed.size(); ++i) v.pos_embed.data()[i] = 0.375;
+  const auto& resized = v.pos_embed_for(4, 10);
+  REQUIRE(resized.rows() == 1 + 2 * 5);
+  for (Index r = 1; r < resized.rows(); ++r)
+    for (Index c = 0; c < 8; ++c) CHECK(resized(r, c) == Approx(0.375).margin(1e-14));
+}
+
 // ---------------------------------------------------------------------------------------------
 // Input preparation
 

@@ -143,8 +143,7 @@ struct VitWorkspace {
   Tensor4<T> patches;  // [B, d, ph, pw]
   RowMatrix<T> pos;    // [T, d] the added embedding
   RowMatrix<T> x, h, qkv, scores, o, a, hidden;
-  Index pos_ph = -1, pos_pw = -1, pos_H = -1, pos_W = -1;
-  bool pos_f32 = true;
+  std::vector<float> pos_src, pos_dst;  // the float32 interpolation's grids
 };
 
 namespace detail {
@@ -249,32 +248,32 @@ class Vit {
     norm.visit(p + "norm.", fn);
   }
 
-  /// The position embedding added for an H×W input ([1 + ph·pw, d], class row first).
+  /// The position embedding added for an H×W input ([1 + ph·pw, d], class row first). Recomputed
+  /// on every call (it is cheap next to one block, and never stale after new weights are loaded)
+  /// into buffers of the workspace.
   const RowMatrix<T>& pos_embed_for(Index H, Index W) {
     auto& w = work_;
     const Index ph = H / patch, pw = W / patch, d = embed_dim, n = grid * grid;
-    if (w.pos_ph == ph && w.pos_pw == pw && w.pos_H == H && w.pos_W == W && w.pos_f32 == pos_embed_float32)
-      return w.pos;
     w.pos.resize(1 + ph * pw, d);
     const T* pe = pos_embed.data();
     if (ph * pw == n && H == W) {  // the released early return: no interpolation at all
       std::copy(pe, pe + (1 + n) * d, w.pos.data());
-    } else {
-      for (Index c = 0; c < d; ++c) w.pos(0, c) = pe[c];
-      const double sf_y = (double(ph) + interpolate_offset) / double(grid);
-      const double sf_x = (double(pw) + interpolate_offset) / double(grid);
-      check(Index(std::floor(grid * sf_y)) == ph && Index(std::floor(grid * sf_x)) == pw,
-            "Vit: position-embedding resize does not give the ", ph, "x", pw, " patch grid");
-      if (pos_embed_float32 || std::is_same<T, float>::value) {
-        std::vector<float> src(size_t(n * d)), dst(size_t(ph * pw * d));
-        for (Index i = 0; i < n * d; ++i) src[size_t(i)] = float(pe[d + i]);
-        detail::bicubic_grid<float>(src.data(), grid, d, ph, pw, sf_y, sf_x, dst.data());
-        for (Index i = 0; i < ph * pw * d; ++i) w.pos.data()[d + i] = T(dst[size_t(i)]);
-      } else {
-        detail::bicubic_grid<T>(pe + d, grid, d, ph, pw, sf_y, sf_x, w.pos.data() + d);
-      }
+      return w.pos;
     }
-    w.pos_ph = ph, w.pos_pw = pw, w.pos_H = H, w.pos_W = W, w.pos_f32 = pos_embed_float32;
+    for (Index c = 0; c < d; ++c) w.pos(0, c) = pe[c];
+    const double sf_y = (double(ph) + interpolate_offset) / double(grid);
+    const double sf_x = (double(pw) + interpolate_offset) / double(grid);
+    check(Index(std::floor(grid * sf_y)) == ph && Index(std::floor(grid * sf_x)) == pw,
+          "Vit: position-embedding resize does not give the ", ph, "x", pw, " patch grid");
+    if (pos_embed_float32 || std::is_same<T, float>::value) {
+      w.pos_src.resize(size_t(n * d));
+      w.pos_dst.resize(size_t(ph * pw * d));
+      for (Index i = 0; i < n * d; ++i) w.pos_src[size_t(i)] = float(pe[d + i]);
+      detail::bicubic_grid<float>(w.pos_src.data(), grid, d, ph, pw, sf_y, sf_x, w.pos_dst.data());
+      for (Index i = 0; i < ph * pw * d; ++i) w.pos.data()[d + i] = T(w.pos_dst[size_t(i)]);
+    } else {
+      detail::bicubic_grid<T>(pe + d, grid, d, ph, pw, sf_y, sf_x, w.pos.data() + d);
+    }
     return w.pos;
   }
 
