@@ -37,7 +37,7 @@
 #include "bench_args.hpp"
 #include "coprou/core/error.hpp"
 #include "coprou/core/rng.hpp"
-#include "coprou/core/npy.hpp"
+#include "coprou/io/npy.hpp"
 #include "coprou/loss/objective.hpp"
 #include "coprou/nn/depthnet.hpp"
 #include "coprou/nn/optim.hpp"

@@ -7,7 +7,7 @@
 #include <sys/stat.h>
 #include <vector>
 
-#include "coprou/core/npy.hpp"
+#include "coprou/io/npy.hpp"
 #include "coprou/core/rng.hpp"
 #include "coprou/loss/objective.hpp"
 

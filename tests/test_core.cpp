@@ -8,7 +8,7 @@
 #include <string>
 #include <vector>
 
-#include "coprou/core/npy.hpp"
+#include "coprou/io/npy.hpp"
 #include "coprou/core/rng.hpp"
 #include "coprou/core/tensor.hpp"
 #include "coprou/testing/gradcheck.hpp"

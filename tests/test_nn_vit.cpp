@@ -16,7 +16,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "coprou/core/npy.hpp"
+#include "coprou/io/npy.hpp"
 #include "coprou/core/rng.hpp"
 #include "coprou/io/image.hpp"
 #include "coprou/io/image_prep.hpp"

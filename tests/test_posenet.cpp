@@ -10,7 +10,7 @@
 #include <string>
 #include <sys/stat.h>
 
-#include "coprou/core/npy.hpp"
+#include "coprou/io/npy.hpp"
 #include "coprou/nn/posenet.hpp"
 #include "coprou/nn/vo.hpp"
 #include "coprou/nn/weights.hpp"

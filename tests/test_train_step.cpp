@@ -13,7 +13,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "coprou/core/npy.hpp"
+#include "coprou/io/npy.hpp"
 #include "coprou/nn/optim.hpp"
 #include "coprou/testing/hash_weights.hpp"
 #include "coprou/train/step.hpp"

@@ -8,7 +8,7 @@
 #include <vector>
 
 #include "cli.hpp"
-#include "coprou/core/npy.hpp"
+#include "coprou/io/npy.hpp"
 #include "coprou/eval/colormap.hpp"
 #include "coprou/io/image.hpp"
 #include "coprou/io/image_prep.hpp"

@@ -9,7 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "cli.hpp"
-#include "coprou/core/npy.hpp"
+#include "coprou/io/npy.hpp"
 #include "coprou/loss/objective.hpp"
 
 namespace {

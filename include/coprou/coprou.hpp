@@ -3,7 +3,7 @@
 #pragma once
 
 #include "coprou/core/error.hpp"
-#include "coprou/core/npy.hpp"
+#include "coprou/io/npy.hpp"
 #include "coprou/core/parallel.hpp"
 #include "coprou/core/parse.hpp"
 #include "coprou/core/rng.hpp"
