@@ -22,7 +22,14 @@ namespace fs = std::filesystem;
 namespace {
 
 // Two 64×32 frames of a striped texture moving by two pixels, saved weights and a calib.txt.
-std::string make_pair_inputs(const std::string& dir) {
+struct PairInputs {
+  std::string weights, target, reference, calib;
+  std::string args() const {
+    return "--weights '" + weights + "' --target '" + target + "' --reference '" + reference + "' --calib '" + calib + "'";
+  }
+};
+
+PairInputs make_pair_inputs(const std::string& dir) {
   for (int f = 0; f < 2; ++f) {
     Image8 img;
     img.width = 64, img.height = 32, img.channels = 3;
@@ -39,15 +46,14 @@ std::string make_pair_inputs(const std::string& dir) {
   fs::create_directories(dir + "/weights");
   nn::save_weights<float>(model.pose, dir + "/weights/posenet.safetensors");
   nn::save_weights<float>(model.depth, dir + "/weights/depthnet.safetensors");
-  return "--weights '" + dir + "/weights' --target '" + dir + "/frame0.png' --reference '" + dir +
-         "/frame1.png' --calib '" + dir + "/calib.txt'";
+  return {dir + "/weights", dir + "/frame0.png", dir + "/frame1.png", dir + "/calib.txt"};
 }
 
 }  // namespace
 
 TEST_CASE("coprou viz maps writes every map, sized for a figure, with their ranges", "[cli][viz]") {
   const std::string dir = cli_test::scratch("test_cli_viz", "maps");
-  const std::string in = make_pair_inputs(dir);
+  const std::string in = make_pair_inputs(dir).args();
   const auto r = cli_test::run("viz maps " + in + " --out '" + dir + "/out'", dir);
   INFO(r.err);
   REQUIRE(r.status == 0);
@@ -81,16 +87,17 @@ TEST_CASE("coprou viz maps writes every map, sized for a figure, with their rang
 
 TEST_CASE("coprou viz maps: bad input is one line, a non-zero exit and no output", "[cli][viz][errors]") {
   const std::string dir = cli_test::scratch("test_cli_viz", "maps_errors");
-  const std::string in = make_pair_inputs(dir);
+  const PairInputs good = make_pair_inputs(dir);
+  const std::string in = good.args();
   write_file_atomic(dir + "/nocam.txt", std::string("P0: 40 0 31.5 0 0 40 15.5 0 0 0 1 0\n"));
   write_file_atomic(dir + "/broken.png", std::string("\x89PNG\r\n\x1a\n not really"));
   struct Case {
     std::string args, message;
   };
   const std::vector<Case> cases = {
-      {in + " --calib '" + dir + "/nocam.txt'", "no 'P2:' line"},
-      {in + " --reference '" + dir + "/broken.png'", "broken.png"},
-      {in + " --weights '" + dir + "/nowhere'", "nowhere/posenet.safetensors"},
+      {[&] { PairInputs p = good; p.calib = dir + "/nocam.txt"; return p.args(); }(), "no 'P2:' line"},
+      {[&] { PairInputs p = good; p.reference = dir + "/broken.png"; return p.args(); }(), "broken.png"},
+      {[&] { PairInputs p = good; p.weights = dir + "/nowhere"; return p.args(); }(), "nowhere/posenet.safetensors"},
       {in + " --width 64", "give both --width and --height"},
       {in + " --scale 0", "--scale must be between 1 and 16"},
   };

@@ -307,26 +307,35 @@ TEST_CASE("synth: value ranges of images, depth, masks, poses, times and calib",
 }
 
 TEST_CASE("synth: bad arguments give one clear error line and a non-zero exit", "[synth][errors]") {
-  const std::string ok = " --frames 2 --width 32 --height 16 --out \"" + scratch("err") + "\"";
+  // valid arguments with one of them replaced (an option may be given only once)
+  auto ok = [&](const std::string& key, const std::string& value) {
+    std::map<std::string, std::string> a = {
+        {"frames", "2"}, {"width", "32"}, {"height", "16"}, {"out", "\"" + scratch("err") + "\""}};
+    a[key] = value;
+    std::string s;
+    for (const auto& kv : a) s += " --" + kv.first + " " + kv.second;
+    return s;
+  };
   const std::string file = scratch("plain_file");
   fs::create_directories(scratch(""));
   write_file_atomic(file, std::string("not a directory"));
   const std::vector<std::pair<std::string, std::string>> cases = {
       {"--frames 2", "missing required option --out"},
-      {ok + " --width 0", "--width must be between"},
-      {ok + " --height 0", "--height must be between"},
-      {ok + " --frames 0", "--frames must be between"},
-      {ok + " --sequences 0", "--sequences must be between"},
-      {ok + " --sequences 1000", "--sequences must be between"},
-      {ok + " --frames 99999999999", "out of range"},
-      {ok + " --moving-objects 500", "--moving-objects must be between"},
-      {ok + " --speed 2:1", "--speed MIN:MAX"},
-      {ok + " --speed fast", "--speed expects MIN:MAX"},
-      {ok + " --texture-scale 0", "--texture-scale"},
-      {ok + " --seed -1", "--seed"},
-      {ok + " --width abc", "integer"},
-      {ok + " --bogus 1", "unknown option --bogus"},
-      {" --frames 2 --width 32 --height 16 --out \"" + file + "/sub\"", "cannot create directory"},
+      {ok("width", "0"), "--width must be between"},
+      {ok("height", "0"), "--height must be between"},
+      {ok("frames", "0"), "--frames must be between"},
+      {ok("sequences", "0"), "--sequences must be between"},
+      {ok("sequences", "1000"), "--sequences must be between"},
+      {ok("frames", "99999999999"), "out of range"},
+      {ok("moving-objects", "500"), "--moving-objects must be between"},
+      {ok("speed", "2:1"), "--speed MIN:MAX"},
+      {ok("speed", "fast"), "--speed expects MIN:MAX"},
+      {ok("texture-scale", "0"), "--texture-scale"},
+      {ok("seed", "-1"), "--seed"},
+      {ok("width", "abc"), "integer"},
+      {ok("bogus", "1"), "unknown option --bogus"},
+      {ok("width", "32") + " --width 64", "option --width is given twice"},
+      {ok("out", "\"" + file + "/sub\""), "cannot create directory"},
   };
   for (const auto& c : cases) {
     std::string err;
