@@ -17,6 +17,8 @@
 #include "coprou/nn/upsample.hpp"
 #include "coprou/testing/gradcheck.hpp"
 
+#include "vjp_check.hpp"
+
 using namespace coprou;
 using coprou::testing::check_vjp;
 using coprou::testing::GradCheckOptions;
@@ -59,20 +61,7 @@ GradCheckReport vjp(const std::string& name, double* x, int64_t n,
                     const std::function<const Tensor<double, R>&()>& fwd,
                     const std::function<void(const Tensor<double, R>&, double*)>& bwd,
                     GradCheckOptions opts = tight()) {
-  const Tensor<double, R> y0 = fwd();
-  Tensor<double, R> dy(dims_of(y0));
-  return check_vjp(
-      name, x, n, y0.size(),
-      [&](double* y) {
-        const auto& out = fwd();
-        std::copy(out.data(), out.data() + out.size(), y);
-      },
-      [&](const double* w, double* grad) {
-        fwd();
-        std::copy(w, w + dy.size(), dy.data());
-        bwd(dy, grad);
-      },
-      opts);
+  return vjp_check::tensor_vjp<R>(name, x, n, fwd, bwd, opts);
 }
 
 /// Copies the gradient of one parameter (by name) into `grad`.

@@ -30,6 +30,8 @@
 #include "coprou/testing/sha256.hpp"
 #include "skip.hpp"
 
+#include "vjp_check.hpp"
+
 using namespace coprou;
 using coprou::testing::check_vjp;
 using coprou::testing::GradCheckOptions;
@@ -89,20 +91,7 @@ WorstError::~WorstError() {
 /// VJP check of y = f(x): fwd() recomputes y from the current x; bwd(dy, grad) writes Jᵀdy.
 GradCheckReport vjp(const std::string& name, double* x, int64_t n, const std::function<const Tensor4<double>&()>& fwd,
                     const std::function<void(const Tensor4<double>&, double*)>& bwd, GradCheckOptions o = opts()) {
-  const Tensor4<double> y0 = fwd();
-  Tensor4<double> dy(dims_of(y0));
-  return check_vjp(
-      name, x, n, y0.size(),
-      [&](double* y) {
-        const auto& out = fwd();
-        std::copy(out.data(), out.data() + out.size(), y);
-      },
-      [&](const double* w, double* grad) {
-        fwd();
-        std::copy(w, w + dy.size(), dy.data());
-        bwd(dy, grad);
-      },
-      o);
+  return vjp_check::tensor_vjp<4>(name, x, n, fwd, bwd, o);
 }
 
 /// Checks every parameter gradient of `module`: bwd(dy) must accumulate into the module's grads.

@@ -59,6 +59,13 @@ struct StepFixture {
     }
     K = read_npy_tensor<T, 3>(kDir + "/inputs/intrinsics.npy", {2, 3, 3});
   }
+  train::StepInputs<T> inputs() {
+    train::StepInputs<T> in;
+    in.tgt = &tgt;
+    in.refs = {&ref0, &ref1};
+    in.intrinsics = &K;
+    return in;
+  }
 };
 
 double max_abs_diff(const std::vector<double>& a, const std::vector<double>& b) {
@@ -178,22 +185,14 @@ void run_parity(const Tolerances& tol) {
 
   LossConfig cfg = LossConfig::preset_config("coprou-official");
   train::TrainStep<T> step(cfg);
-  train::StepInputs<T> in;
-  in.tgt = &fx.tgt;
-  in.refs = {&fx.ref0, &fx.ref1};
-  in.intrinsics = &fx.K;
-  const LossValues v = step.run(fx.model, in);
+  const LossValues v = step.run(fx.model, fx.inputs());
 
   // In float32, find the sampling positions that fell into another bilinear cell than in float64.
   double grad_tol = tol.grad, upd_big_tol = tol.upd_big;
   if (!std::is_same<T, double>::value) {
     StepFixture<double> ref;
     train::TrainStep<double> ref_step(cfg);
-    train::StepInputs<double> rin;
-    rin.tgt = &ref.tgt;
-    rin.refs = {&ref.ref0, &ref.ref1};
-    rin.intrinsics = &ref.K;
-    ref_step.run(ref.model, rin);
+    ref_step.run(ref.model, ref.inputs());
     bool rounding = true, relu_rounding = true;
     const int crossings = count_cell_crossings(step.objective(), ref_step.objective(), rounding);
     const int flips = relu_flips(step, ref_step, false, relu_rounding);
@@ -380,19 +379,11 @@ TEST_CASE("train-step-s7: float32 objective and networks each within 1e-3, split
   const LossConfig cfg = LossConfig::preset_config("coprou-official");
   StepFixture<double> ref;
   train::TrainStep<double> ref_step(cfg);
-  train::StepInputs<double> rin;
-  rin.tgt = &ref.tgt;
-  rin.refs = {&ref.ref0, &ref.ref1};
-  rin.intrinsics = &ref.K;
-  ref_step.run(ref.model, rin);
+  ref_step.run(ref.model, ref.inputs());
 
   StepFixture<float> fx;
   train::TrainStep<float> step(cfg);
-  train::StepInputs<float> in;
-  in.tgt = &fx.tgt;
-  in.refs = {&fx.ref0, &fx.ref1};
-  in.intrinsics = &fx.K;
-  step.forward(fx.model, in);
+  step.forward(fx.model, fx.inputs());
   step.objective_backward();
 
   // 1. the float64 objective on this run's outputs
