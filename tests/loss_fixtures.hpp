@@ -10,6 +10,7 @@
 #include "coprou/core/npy.hpp"
 #include "coprou/core/rng.hpp"
 #include "coprou/loss/objective.hpp"
+#include "skip.hpp"
 
 namespace fixtures {
 

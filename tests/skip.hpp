@@ -20,4 +20,9 @@ inline bool exists(const std::string& p) {
   std::_Exit(77);
 }
 
+/// Skips the calling test unless `path` (shared data, a reference file) exists.
+inline void require(const std::string& path) {
+  if (!exists(path)) skip(path + " not found (set COPROU_SHARED_DIR)");
+}
+
 }  // namespace fixtures_skip

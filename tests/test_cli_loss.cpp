@@ -46,12 +46,10 @@ int count_lines(const std::string& s) {
 }  // namespace
 
 TEST_CASE("coprou loss reproduces the reference scalars and gradients", "[cli][parity]") {
+  for (const std::string preset : {"coprou-official", "sc-depth"})
+    fixtures_skip::require(fixtures::shared_dir() + "/parity/loss-" + preset + "-s1");
   for (const std::string preset : {"coprou-official", "sc-depth"}) {
     const std::string dir = fixtures::shared_dir() + "/parity/loss-" + preset + "-s1";
-    if (!fixtures::exists(dir)) {
-      WARN("skipped: " << dir << " not found");
-      return;
-    }
     const std::string out = scratch(preset);
     const Run r = run("loss --preset " + preset + " --inputs " + dir + "/inputs --out " + out);
     INFO(r.err);
@@ -81,7 +79,7 @@ TEST_CASE("coprou loss reproduces the reference scalars and gradients", "[cli][p
 
 TEST_CASE("coprou loss --terms reports each pairwise term as the reference does", "[cli][parity]") {
   const std::string dir = fixtures::shared_dir() + "/parity/loss-sc-depth-s1";
-  if (!fixtures::exists(dir)) return;
+  fixtures_skip::require(dir);
   const Run r = run("loss --preset sc-depth --terms --inputs " + dir + "/inputs");
   REQUIRE(r.status == 0);
   const auto got = nlohmann::json::parse(r.out);
@@ -100,7 +98,7 @@ TEST_CASE("coprou loss --terms reports each pairwise term as the reference does"
 
 TEST_CASE("coprou loss --dtype float32 writes float32 gradients", "[cli][parity]") {
   const std::string dir = fixtures::shared_dir() + "/parity/loss-coprou-official-s1";
-  if (!fixtures::exists(dir)) return;
+  fixtures_skip::require(dir);
   const std::string out = scratch("f32");
   const Run r = run("loss --preset coprou-official --dtype float32 --inputs " + dir + "/inputs --out " + out);
   REQUIRE(r.status == 0);
@@ -113,7 +111,7 @@ TEST_CASE("coprou loss --dtype float32 writes float32 gradients", "[cli][parity]
 
 TEST_CASE("coprou loss errors are one line, exit non-zero, and write nothing", "[cli][errors]") {
   const std::string dir = fixtures::shared_dir() + "/parity/loss-coprou-official-s1";
-  if (!fixtures::exists(dir)) return;
+  fixtures_skip::require(dir);
   // An input folder with one malformed and one missing file.
   const std::string bad = scratch("bad_inputs");
   std::system(("cp " + dir + "/inputs/*.npy '" + bad + "/'").c_str());
@@ -165,7 +163,7 @@ TEST_CASE("coprou loss errors are one line, exit non-zero, and write nothing", "
 
 TEST_CASE("coprou loss --set overrides a switch; --help documents the command", "[cli]") {
   const std::string dir = fixtures::shared_dir() + "/parity/loss-coprou-official-s1";
-  if (!fixtures::exists(dir)) return;
+  fixtures_skip::require(dir);
   const Run plain = run("loss --preset coprou-official --inputs " + dir + "/inputs");
   const Run weighted = run("loss --preset coprou-official --set w_geo=0,w_smooth=0 --inputs " + dir + "/inputs");
   REQUIRE(plain.status == 0);
@@ -183,7 +181,7 @@ TEST_CASE("coprou loss --set overrides a switch; --help documents the command", 
 
 TEST_CASE("coprou loss output does not depend on the thread count", "[cli][determinism]") {
   const std::string dir = fixtures::shared_dir() + "/parity/loss-coprou-official-s1";
-  if (!fixtures::exists(dir)) return;
+  fixtures_skip::require(dir);
   const std::string one = scratch("threads1"), two = scratch("threads2");
   const Run a = run("loss --preset coprou-official --inputs " + dir + "/inputs --out " + one);
   const std::string cmd2 = "OMP_NUM_THREADS=1 " + std::string(COPROU_BINARY_DIR) + "/bin/coprou loss --preset coprou-official --inputs " +

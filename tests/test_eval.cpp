@@ -24,6 +24,7 @@
 #include "coprou/eval/plot.hpp"
 #include "coprou/eval/summary.hpp"
 #include "coprou/io/pose_file.hpp"
+#include "skip.hpp"
 
 using namespace coprou;
 using namespace coprou::eval;
@@ -32,11 +33,8 @@ namespace {
 
 const std::string kData = std::string(COPROU_SHARED_DIR) + "/data/kitti_odom/";
 
-bool have_data() {
-  if (std::filesystem::exists(kData + "expected_values.csv")) return true;
-  WARN("shared KITTI reference data not found at " << kData << "; skipping");
-  return false;
-}
+/// Skips the calling test (exit 77) when the shared KITTI reference data is absent.
+void require_data() { fixtures_skip::require(kData + "expected_values.csv"); }
 
 /// A scratch folder per process (ctest runs the test cases of this file in parallel processes),
 /// removed when the process ends.
@@ -170,7 +168,7 @@ Eigen::Matrix3d rot_y(double a) { return Eigen::AngleAxisd(a, Eigen::Vector3d::U
 // Reference data
 
 TEST_CASE("every reference output in expected_values.csv is reproduced (every file, all five modes)", "[eval][reference]") {
-  if (!have_data()) return;
+  require_data();
   const auto rows = read_expected();
   REQUIRE(rows.size() >= 80);
   REQUIRE(rows.size() % 5 == 0);  // every file in all five modes
@@ -189,7 +187,7 @@ TEST_CASE("every reference output in expected_values.csv is reproduced (every fi
 }
 
 TEST_CASE("the paper's Table A1 values the csv marks are reproduced to the printed two decimals", "[eval][reference]") {
-  if (!have_data()) return;
+  require_data();
   size_t marked = 0, marked_7dof = 0;
   for (const auto& e : read_expected()) {
     if (e.paper_match.size() != 3) continue;
@@ -209,7 +207,7 @@ TEST_CASE("the paper's Table A1 values the csv marks are reproduced to the print
 }
 
 TEST_CASE("13-column ORB-SLAM2 files: late start, rebasing on the first frame, lost start frames", "[eval][reference]") {
-  if (!have_data()) return;
+  require_data();
   const PoseFile& f = cached(kData + "published/ORB-SLAM2-without-LC/01.txt");
   CHECK(f.indexed);
   CHECK(f.frames.front() > 10);  // starts after frames 0 and 10, so both start frames are lost
@@ -223,7 +221,7 @@ TEST_CASE("13-column ORB-SLAM2 files: late start, rebasing on the first frame, l
 }
 
 TEST_CASE("short prediction: no segment, zeros as the reference, but flagged", "[eval][reference]") {
-  if (!have_data()) return;
+  require_data();
   const EvalResult r = eval_row("derived/KPDepth-VO-first100/09.txt", Alignment::sim3_7dof);
   CHECK(r.no_segments);
   CHECK(r.segments == 0);
@@ -237,7 +235,7 @@ TEST_CASE("short prediction: no segment, zeros as the reference, but flagged", "
 }
 
 TEST_CASE("per-segment errors match the reference tool's errors/<seq>.txt", "[eval][reference]") {
-  if (!have_data()) return;
+  require_data();
   const std::vector<std::pair<std::string, std::string>> cases = {
       {"KPDepth-VO_09_7dof.txt", "published/KPDepth-VO/09.txt"},
       {"ORB-SLAM2-with-LC_09_7dof.txt", "published/ORB-SLAM2-with-LC/09.txt"},
@@ -509,7 +507,7 @@ TEST_CASE("pose files: malformed input gives one line naming file and line", "[p
 // The binary
 
 TEST_CASE("coprou eval --json reproduces Table A1 from the command line", "[eval][cli]") {
-  if (!have_data()) return;
+  require_data();
   std::map<std::string, const Expected*> want;
   const auto rows = read_expected();
   for (const auto& e : rows)
@@ -548,7 +546,7 @@ TEST_CASE("coprou eval --json reproduces Table A1 from the command line", "[eval
 }
 
 TEST_CASE("coprou eval --gt-dir/--pred-dir: sequences, mean and median, no-segment runs left out of t_err", "[eval][cli]") {
-  if (!have_data()) return;
+  require_data();
   namespace fs = std::filesystem;
   const fs::path gt_dir = tmp_path("gt_dir"), pred_dir = tmp_path("pred_dir");
   fs::create_directories(gt_dir);
@@ -583,7 +581,7 @@ TEST_CASE("coprou eval --gt-dir/--pred-dir: sequences, mean and median, no-segme
 }
 
 TEST_CASE("coprou eval: one pair, the short case, plots, and errors", "[eval][cli]") {
-  if (!have_data()) return;
+  require_data();
   std::string out, err;
   const std::string gt09 = kData + "gt_poses/09.txt";
   REQUIRE(run_tool("eval --json --gt " + gt09 + " --pred " + kData + "derived/KPDepth-VO-first100/09.txt", &out, &err) == 0);

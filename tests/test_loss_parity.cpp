@@ -37,10 +37,7 @@ double max_rel_vs_file(const Tensor<T, R>& got, const std::string& path) {
 template <typename T>
 void check_folder(const std::string& name, double scalar_tol, double grad_tol) {
   const std::string dir = fixtures::shared_dir() + "/parity/loss-" + name + "-s1";
-  if (!fixtures::exists(dir)) {
-    WARN("skipped: " << dir << " not found (set COPROU_SHARED_DIR)");
-    return;
-  }
+  fixtures_skip::require(dir);
   nlohmann::json expected;
   std::ifstream(dir + (std::is_same<T, float>::value ? "/expected_float32.json" : "/expected.json")) >> expected;
   nlohmann::json expected64;
@@ -108,7 +105,7 @@ TEST_CASE("parity float32: single-uncertainty", "[parity][loss][float32]") { che
 TEST_CASE("parity float64: the double run is the reference to ~1e-12", "[parity][loss]") {
   // Not a contract, a regression guard: the kernels reproduce the reference essentially exactly.
   const std::string dir = fixtures::shared_dir() + "/parity/loss-coprou-official-s1";
-  if (!fixtures::exists(dir)) return;
+  fixtures_skip::require(dir);
   auto data = fixtures::load_parity_inputs<double>(dir);
   Objective<double> objective(LossConfig::preset_config("coprou-official"));
   objective.forward(data.inputs());

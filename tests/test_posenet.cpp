@@ -8,21 +8,18 @@
 #include <fstream>
 #include <sstream>
 #include <string>
-#include <sys/stat.h>
+#include <unistd.h>
 
 #include "coprou/core/npy.hpp"
 #include "coprou/nn/posenet.hpp"
 #include "coprou/nn/vo.hpp"
 #include "coprou/nn/weights.hpp"
+#include "skip.hpp"
 
 using namespace coprou;
 
 namespace {
 const std::string kDir = std::string(COPROU_SHARED_DIR) + "/parity/posenet-s3";
-bool have_data() {
-  struct stat st;
-  return stat((kDir + "/posenet.safetensors").c_str(), &st) == 0;
-}
 // max |a − b| / max |b|
 double rel_error(const Tensor4<float>& a, const Tensor4<float>& b) {
   REQUIRE(shape_of(a) == shape_of(b));
@@ -96,10 +93,7 @@ TEST_CASE("posenet-s3: activations and pose vectors", "[posenet][parity]") {
 }
 
 TEST_CASE("posenet-s3: float64 pose vectors", "[posenet][parity]") {
-  if (!have_data()) {
-    WARN("skipped: " << kDir << " not found");
-    return;
-  }
+  fixtures_skip::require(kDir + "/posenet.safetensors");
   nn::PoseNet<double> net;
   nn::load_weights<double>(net, kDir + "/posenet.safetensors");
   net.set_training(false);
@@ -121,10 +115,7 @@ TEST_CASE("posenet-s3: float64 pose vectors", "[posenet][parity]") {
 }
 
 TEST_CASE("posenet-s3: coprou vo reproduces expected_poses.txt", "[posenet][parity][vo]") {
-  if (!have_data()) {
-    WARN("skipped: " << kDir << " not found");
-    return;
-  }
+  fixtures_skip::require(kDir + "/posenet.safetensors");
   const std::string out = std::string(COPROU_BINARY_DIR) + "/posenet_s3_vo.txt";
   std::remove(out.c_str());
   const std::string cmd = std::string(COPROU_BINARY_DIR) + "/bin/coprou vo --weights " + kDir +

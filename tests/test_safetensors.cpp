@@ -7,10 +7,10 @@
 #include <fstream>
 #include <sstream>
 #include <string>
-#include <sys/stat.h>
 #include <vector>
 
 #include "coprou/io/safetensors.hpp"
+#include "skip.hpp"
 
 using namespace coprou;
 
@@ -121,11 +121,7 @@ TEST_CASE("safetensors F16 and BF16 are widened exactly", "[safetensors]") {
 
 TEST_CASE("safetensors reads the reference PoseNet file", "[safetensors][parity]") {
   const std::string dir = std::string(COPROU_SHARED_DIR) + "/parity/posenet-s3";
-  struct stat st;
-  if (stat((dir + "/posenet.safetensors").c_str(), &st) != 0) {
-    WARN("skipped: " << dir << " not found");
-    return;
-  }
+  fixtures_skip::require(dir + "/posenet.safetensors");
   const auto f = read_safetensors(dir + "/posenet.safetensors");
   CHECK(f.tensors.size() == 130);
   std::ifstream names(dir + "/names.txt");
