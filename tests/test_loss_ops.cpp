@@ -453,7 +453,7 @@ TEST_CASE("presets and switches", "[config][errors]") {
   CHECK(sc.masked_mean.rule == MaskedMeanRule::count);
   CHECK_THROWS_WITH(LossConfig::preset_config("monodepth"), Catch::Contains("monodepth"));
   LossConfig c;
-  for (const auto& key : LossConfig::option_names()) CHECK_THROWS(c.set(key, "not-a-value"));
+  for (const auto& key : LossConfig::option_names()) CHECK_THROWS_WITH(c.set(key, "not-a-value"), Catch::Contains("'not-a-value'"));
   c.set("w_geo", "0.25");
   CHECK(c.w_geo == 0.25);
   CHECK_THROWS_WITH(c.set("w_sky", "1"), Catch::Contains("w_sky"));

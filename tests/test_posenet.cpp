@@ -37,13 +37,19 @@ std::vector<double> read_numbers(const std::string& path) {
   while (in >> x) v.push_back(x);
   return v;
 }
+/// Runs a shell command; returns its exit status, and what it wrote to stderr in `err`.
+int run_with_stderr(const std::string& cmd, std::string& err) {
+  const std::string path = std::string(COPROU_BINARY_DIR) + "/posenet_s3_stderr." + std::to_string(getpid());
+  const int status = std::system((cmd + " 2>'" + path + "'").c_str());
+  std::ifstream in(path);
+  err.assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  std::remove(path.c_str());
+  return status;
+}
 }  // namespace
 
 TEST_CASE("posenet-s3: activations and pose vectors", "[posenet][parity]") {
-  if (!have_data()) {
-    WARN("skipped: " << kDir << " not found");
-    return;
-  }
+  fixtures_skip::require(kDir + "/posenet.safetensors");
   nn::PoseNet<float> net;
   nn::load_weights<float>(net, kDir + "/posenet.safetensors");
   net.set_training(false);
@@ -144,18 +150,19 @@ TEST_CASE("posenet-s3: coprou vo reproduces expected_poses.txt", "[posenet][pari
   const auto s = read_numbers(small);
   REQUIRE(s.size() == 120);
   for (double v : s) CHECK(std::isfinite(v));
-  CHECK(std::system((cmd + " --width 104 2>/dev/null").c_str()) != 0);  // --height missing
+  std::string err;
+  CHECK(run_with_stderr(cmd + " --width 104", err) != 0);  // --height missing
+  CHECK(err == "coprou: error: vo: give both --width and --height, or neither\n");
 
   // A missing weights file is one clear error with a non-zero exit.
-  CHECK(std::system((std::string(COPROU_BINARY_DIR) + "/bin/coprou vo --weights /nonexistent.safetensors"
-                     " --sequence " + kDir + "/sequence --out " + out + " 2>/dev/null").c_str()) != 0);
+  CHECK(run_with_stderr(std::string(COPROU_BINARY_DIR) + "/bin/coprou vo --weights /nonexistent.safetensors --sequence " +
+                            kDir + "/sequence --out " + out,
+                        err) != 0);
+  CHECK(err == "coprou: error: /nonexistent.safetensors: cannot open for reading\n");
 }
 
 TEST_CASE("posenet-s3: the reference checkpoint is written back unchanged", "[posenet][weights]") {
-  if (!have_data()) {
-    WARN("skipped: " << kDir << " not found");
-    return;
-  }
+  fixtures_skip::require(kDir + "/posenet.safetensors");
   const auto original = read_safetensors(kDir + "/posenet.safetensors");
   nn::PoseNet<float> net;
   nn::load_weights<float>(net, original);

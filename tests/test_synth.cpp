@@ -373,9 +373,12 @@ TEST_CASE("synth --basin: the pose-basin diagnostic runs and reports per-pair er
   CHECK(j.at("preset") == "coprou-paper");
   REQUIRE(j.at("translation_errors").size() == 2);
   for (double t : j.at("true_translation_m")) CHECK(t == Approx(1.0).epsilon(0.05));  // 1 m/frame plus the lane drift
-  const double fraction = j.at("fraction");
-  CHECK(fraction >= 0);
-  CHECK(fraction <= 1);
+  // converged counts the pairs whose error is below BasinOptions::converged_below (0.2), and
+  // fraction is converged / pairs: the summary agrees with the per-pair errors it summarises.
+  int below = 0;
+  for (double e : j.at("translation_errors")) below += e < 0.2;
+  CHECK(j.at("converged").get<int>() == below);
+  CHECK(j.at("fraction").get<double>() == Approx(below / 2.0));
   // 40 iterations from zero must already have moved the pose towards the truth
   for (double e : j.at("translation_errors")) CHECK(e < 0.99);
 }

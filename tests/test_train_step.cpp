@@ -457,7 +457,7 @@ TEST_CASE("train-step-s7: float32 objective and networks each within 1e-3, split
   WARN(flips << " ReLU decision(s) at float32 rounding distance of 0 set to the float64 decision");
   step.networks_backward(fx.model);
   double worst_l2 = 0, worst_full = 0;
-  int with_grad = 0;
+  int with_grad = 0, with_full = 0;
   fx.model.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
     if (r.kind != nn::ParamKind::parameter) return;
     const nlohmann::json& row = fx.expected["params"][r.name];
@@ -476,8 +476,10 @@ TEST_CASE("train-step-s7: float32 objective and networks each within 1e-3, split
     INFO(r.name << ": max|g − g_ref|/max|g_ref| = " << rel);
     CHECK(rel <= 1e-3);
     worst_full = std::max(worst_full, rel);
+    ++with_full;
   }));
   CHECK(with_grad == 150);
+  CHECK(with_full == 9);  // the nine full gradient tensors of expected/grad/ were all compared
   WARN("networks from the float64 output gradients: worst full tensor " << worst_full << ", worst grad_l2 " << worst_l2);
   CHECK(worst_l2 <= 1e-3);
 }
