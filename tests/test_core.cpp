@@ -69,6 +69,16 @@ TEST_CASE("npy errors name the file and the problem", "[npy][errors]") {
   write_bytes(p, npy_bytes("{'descr': '<f8', 'fortran_order': False, 'shape': (2, 3), }", 40));
   REQUIRE_THROWS_WITH(read_npy(p), Catch::Contains("does not match shape"));
   REQUIRE_THROWS_WITH(read_npy(tmp_path("missing.npy")), Catch::Contains("cannot open"));
+  // 2^61 float64s are 2^64 bytes: the byte count wraps round to 0, which once matched an empty payload.
+  write_bytes(p, npy_bytes("{'descr': '<f8', 'fortran_order': False, 'shape': (2147483648, 1073741824), }", 0));
+  REQUIRE_THROWS_WITH(read_npy(p), Catch::Contains("bad.npy: .npy shape [2147483648,1073741824] of <f8 is too large"));
+  write_bytes(p, npy_bytes("{'descr': '<f4', 'fortran_order': False, 'shape': (4294967296, 4294967296), }", 0));
+  REQUIRE_THROWS_WITH(read_npy(p), Catch::Contains("is too large to be real"));
+  // A dimension past int64 once escaped as std::out_of_range from std::stoll.
+  write_bytes(p, npy_bytes("{'descr': '<f8', 'fortran_order': False, 'shape': (99999999999999999999,), }", 0));
+  REQUIRE_THROWS_WITH(read_npy(p), Catch::Contains("bad.npy: .npy shape (99999999999999999999,) has a dimension too large"));
+  write_bytes(p, npy_bytes("{'descr': '<f8', 'fortran_order': False, 'shape': (0, 99999999999), }", 0));
+  CHECK(read_npy(p).values.empty());
   write_bytes(p, npy_bytes("{'descr': '<f8', 'fortran_order': False, 'shape': (2, 3), }", 48));
   REQUIRE_NOTHROW(read_npy(p));
   REQUIRE_THROWS_WITH((read_npy_tensor<double, 4>(p)), Catch::Contains("4-D"));

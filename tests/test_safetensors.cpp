@@ -176,6 +176,10 @@ TEST_CASE("safetensors rejects malformed files with one line naming file and ten
   CHECK_THAT(read_error("meta.safetensors", file_with_header(R"({"__metadata__":{"k":1}})", "")),
              Catch::Contains("__metadata__"));
   CHECK_THAT(read_error("missing.safetensors", ""), Catch::Contains("no header length"));
+  // 2^61 float64s are 2^64 bytes, which wraps round to the 0 bytes data_offsets [0,0] give.
+  CHECK_THAT(read_error("wrap.safetensors",
+                        file_with_header(R"({"t":{"dtype":"F64","shape":[2305843009213693952],"data_offsets":[0,0]}})", "")),
+             Catch::Contains("'t': shape is too large"));
   CHECK_THROWS_WITH(read_safetensors(tmp_path("does-not-exist.safetensors")), Catch::Contains("cannot open"));
 
   // A good file for comparison, and type errors when reading values.

@@ -3,8 +3,10 @@
 // header) is a coprou::Error that names the file and what is wrong.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -63,6 +65,7 @@ inline std::vector<int64_t> parse_shape_tuple(const std::string& tuple, const st
     size_t j = i;
     while (j < inner.size() && inner[j] >= '0' && inner[j] <= '9') ++j;
     if (j == i) fail(path, ": .npy shape ", tuple, " is not a tuple of non-negative integers");
+    if (j - i > 18) fail(path, ": .npy shape ", tuple, " has a dimension too large to be real");
     shape.push_back(std::stoll(inner.substr(i, j - i)));
     i = j;
   }
@@ -112,14 +115,21 @@ inline NpyArray read_npy(const std::string& path) {
   }
   if (shape_str.size() < 2 || shape_str.front() != '(') fail(path, ": .npy shape is not a tuple");
   arr.shape = detail::parse_shape_tuple(shape_str, path);
-  const int64_t n = arr.size();
-  const size_t data_offset = offset + header_len;
-  if (bytes.size() - data_offset != static_cast<size_t>(n) * item)
-    fail(path, ": .npy data size ", bytes.size() - data_offset, " bytes does not match shape ", shape_string(arr.shape),
-         " of ", descr, " (", static_cast<size_t>(n) * item, " bytes)");
+  const size_t data_offset = offset + header_len, data_bytes = bytes.size() - data_offset;
+  // The element count, checked before each product so that an absurd shape cannot overflow and
+  // wrap round to the file's size.
+  size_t n = std::find(arr.shape.begin(), arr.shape.end(), 0) != arr.shape.end() ? 0 : 1;
+  for (int64_t s : arr.shape) {
+    if (n != 0 && n > std::numeric_limits<size_t>::max() / item / static_cast<size_t>(s))
+      fail(path, ": .npy shape ", shape_string(arr.shape), " of ", descr, " is too large to be real");
+    n *= static_cast<size_t>(s);
+  }
+  if (data_bytes != n * item)
+    fail(path, ": .npy data size ", data_bytes, " bytes does not match shape ", shape_string(arr.shape), " of ", descr,
+         " (", n * item, " bytes)");
   arr.values.resize(static_cast<size_t>(n));
   const char* p = bytes.data() + data_offset;
-  for (int64_t i = 0; i < n; ++i) {
+  for (size_t i = 0; i < n; ++i) {
     if (kind == f8) {
       double v;
       std::memcpy(&v, p + 8 * i, 8);

@@ -191,7 +191,8 @@ class SafeTensorsFile {
       for (const json& s : e["shape"]) {
         if (!s.is_number_unsigned()) fail(path, ": tensor '", name, "': shape entries must be non-negative integers");
         const uint64_t v = s.get<uint64_t>();
-        if (v != 0 && numel > (uint64_t(1) << 62) / v) fail(path, ": tensor '", name, "': shape is too large");
+        // numel ≤ 2^60, so numel × the dtype's size (≤ 8) below cannot wrap round
+        if (v != 0 && numel > (uint64_t(1) << 60) / v) fail(path, ": tensor '", name, "': shape is too large");
         numel *= v;
         t.shape.push_back(static_cast<int64_t>(v));
       }
