@@ -18,7 +18,10 @@ foreach(src ${COPROU_TEST_SOURCES})
   if(TARGET coprou_tool)
     add_dependencies(${name} coprou_tool)  # tests may run build/bin/coprou
   endif()
-  catch_discover_tests(${name} TEST_PREFIX "${name}:" DISCOVERY_TIMEOUT 60
+  # --warn NoTests: a ctest entry whose name matches no test case fails instead of passing having
+  # run nothing (catch_discover_tests splits a test case name at ';', a CMake list separator, so
+  # such a name once became two entries that each matched nothing). Keep ';' out of test names.
+  catch_discover_tests(${name} TEST_PREFIX "${name}:" DISCOVERY_TIMEOUT 60 EXTRA_ARGS --warn NoTests
                        PROPERTIES SKIP_RETURN_CODE 77)
 endforeach()
 

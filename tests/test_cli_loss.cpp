@@ -161,7 +161,7 @@ TEST_CASE("coprou loss errors are one line, exit non-zero, and write nothing", "
   CHECK(r.err.find("--bogus") != std::string::npos);
 }
 
-TEST_CASE("coprou loss --set overrides a switch; --help documents the command", "[cli]") {
+TEST_CASE("coprou loss --set overrides a switch, --help documents the command", "[cli]") {
   const std::string dir = fixtures::shared_dir() + "/parity/loss-coprou-official-s1";
   fixtures_skip::require(dir);
   const Run plain = run("loss --preset coprou-official --inputs " + dir + "/inputs");

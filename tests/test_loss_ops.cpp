@@ -290,7 +290,7 @@ TEST_CASE("auto-mask keeps pixels where warping beats the identity", "[masks]") 
   CHECK(mask(0, 0, 0, 1) == 1.0);
 }
 
-TEST_CASE("smoothness gradient on mean-normalised depth; scale invariance", "[smoothness][gradcheck]") {
+TEST_CASE("smoothness gradient on mean-normalised depth, scale invariance", "[smoothness][gradcheck]") {
   Tensor4<double> D = random_tensor(16, 2, 1, 5, 6, 1, 5), img = random_tensor(17, 2, 3, 5, 6, -1, 1);
   SmoothnessCache<double> c;
   const double s1 = smoothness_forward(D, img, c);

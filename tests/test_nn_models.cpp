@@ -413,7 +413,7 @@ TEST_CASE("depth from the sigmoid output: D = 1/(10 s + 0.01)", "[nn][depthnet]"
   CHECK(r.ok);
 }
 
-TEST_CASE("DepthNet names follow DispResNet; weights round-trip through safetensors", "[nn][weights]") {
+TEST_CASE("DepthNet names follow DispResNet, weights round-trip through safetensors", "[nn][weights]") {
   nn::DepthNet<float> net(0.25);
   std::vector<std::string> names;
   net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) { names.push_back(r.name); }));

@@ -86,7 +86,7 @@ std::map<std::string, std::string> tree(const std::string& root) {
 
 }  // namespace
 
-TEST_CASE("png16: CRC-32 and Adler-32 known values; encoder round trips through stb", "[synth][png16]") {
+TEST_CASE("png16: CRC-32 and Adler-32 known values, encoder round trips through stb", "[synth][png16]") {
   const std::string iend = "IEND", wiki = "Wikipedia";
   CHECK(png16_detail::crc32(reinterpret_cast<const uint8_t*>(iend.data()), 4) == 0xAE426082u);
   CHECK(png16_detail::adler32(reinterpret_cast<const uint8_t*>(wiki.data()), wiki.size()) == 0x11E60398u);

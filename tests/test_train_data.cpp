@@ -226,7 +226,7 @@ TEST_CASE("dataset: resize on load scales K row 0 by W/W0 and row 1 by H/H0", "[
   CHECK(native.intrinsics(1, 3) == K0);
 }
 
-TEST_CASE("image_prep: flip twice is the identity; flip K sets cx to W - cx", "[train][augment]") {
+TEST_CASE("image_prep: flip twice is the identity, flip K sets cx to W - cx", "[train][augment]") {
   const Image8 img = random_image(kW, kH, 9);
   const Image8 f = flip_horizontal(img);
   CHECK(f.pixels != img.pixels);
@@ -313,7 +313,7 @@ TEST_CASE("augment: scale-crop K maps a 3-D point to where its content went", "[
   CHECK(resize_image_bilinear(img, kW, kH).pixels == img.pixels);
 }
 
-TEST_CASE("dataset: batches hold the augmented images with their K; the switch keeps the original K",
+TEST_CASE("dataset: batches hold the augmented images with their K, the switch keeps the original K",
           "[train][batch]") {
   KittiDataset data(synth_options());
   const std::vector<int64_t> idx{0, 5, 17, 30, 39, 3, 22, 11};
@@ -386,7 +386,7 @@ TEST_CASE("dataset: same seed and step give identical bytes, another step anothe
   CHECK(augment_seed(5, 100, 1) != augment_seed(5, 100, 2));
 }
 
-TEST_CASE("order: epoch_order is a permutation per epoch; positions map to epoch and index", "[train][order]") {
+TEST_CASE("order: epoch_order is a permutation per epoch, positions map to epoch and index", "[train][order]") {
   const int64_t n = 37;
   const std::vector<int64_t> e0 = epoch_order(9, 0, n), e1 = epoch_order(9, 1, n);
   std::vector<int64_t> sorted = e0, iota(static_cast<size_t>(n));
@@ -433,7 +433,7 @@ TEST_CASE("normalisation: batch values are (v/255 - 0.45)/0.225 per RGB channel"
   CHECK(b.intrinsics(0, 0, 2) == data.intrinsics(id.sequence, id.camera)(0, 2));
 }
 
-TEST_CASE("dataset: ground truth of the benchmark; absent maps give nothing", "[train][dataset]") {
+TEST_CASE("dataset: ground truth of the benchmark, absent maps give nothing", "[train][dataset]") {
   DatasetOptions o = synth_options();
   o.load_ground_truth = true;
   o.width = 32;
