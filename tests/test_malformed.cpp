@@ -1,0 +1,183 @@
+// The malformed-input corpus (tests/data/malformed/): one file per case, one test per file, each
+// asserting the exact one-line coprou::Error its reader gives. The cases here add to the inline
+// ones of test_core (npy), test_safetensors, test_eval (pose files), test_train_data (calib) and
+// test_train_loop (configs): empty, truncated and random files, absurd sizes, wrong JSON types, and
+// the image reader, which had no malformed-input test.
+#include <catch2/catch.hpp>
+
+#include <string>
+
+#include "coprou/core/npy.hpp"
+#include "coprou/io/calib.hpp"
+#include "coprou/io/image.hpp"
+#include "coprou/io/pose_file.hpp"
+#include "coprou/io/safetensors.hpp"
+#include "coprou/train/config.hpp"
+
+using namespace coprou;
+
+namespace {
+
+std::string corpus(const std::string& name) { return std::string(COPROU_SOURCE_DIR) + "/tests/data/malformed/" + name; }
+
+/// Runs `fn`, which must throw coprou::Error; returns its message.
+template <typename Fn>
+std::string error_of(Fn&& fn) {
+  try {
+    fn();
+  } catch (const Error& e) {
+    return e.what();
+  }
+  FAIL("no coprou::Error thrown");
+  return "";
+}
+
+}  // namespace
+
+// .npy ----------------------------------------------------------------------------------------
+
+TEST_CASE("malformed: npy_empty.npy", "[malformed][npy]") {
+  const std::string p = corpus("npy_empty.npy");
+  CHECK(error_of([&] { read_npy(p); }) == p + ": not a .npy file (bad magic string)");
+}
+
+TEST_CASE("malformed: npy_random_bytes.npy", "[malformed][npy]") {
+  const std::string p = corpus("npy_random_bytes.npy");
+  CHECK(error_of([&] { read_npy(p); }) == p + ": not a .npy file (bad magic string)");
+}
+
+TEST_CASE("malformed: npy_truncated_header.npy", "[malformed][npy]") {
+  const std::string p = corpus("npy_truncated_header.npy");
+  CHECK(error_of([&] { read_npy(p); }) == p + ": truncated .npy header");
+}
+
+TEST_CASE("malformed: npy_truncated_data.npy", "[malformed][npy]") {
+  const std::string p = corpus("npy_truncated_data.npy");
+  CHECK(error_of([&] { read_npy(p); }) == p + ": .npy data size 16 bytes does not match shape [4] of <f8 (32 bytes)");
+}
+
+TEST_CASE("malformed: npy_absurd_shape.npy (a petabyte, refused before any allocation)", "[malformed][npy]") {
+  const std::string p = corpus("npy_absurd_shape.npy");
+  CHECK(error_of([&] { read_npy(p); }) ==
+        p + ": .npy data size 0 bytes does not match shape [65536,65536,65536] of <f4 (1125899906842624 bytes)");
+}
+
+TEST_CASE("malformed: npy_version9.npy", "[malformed][npy]") {
+  const std::string p = corpus("npy_version9.npy");
+  CHECK(error_of([&] { read_npy(p); }) == p + ": unsupported .npy format version 9");
+}
+
+TEST_CASE("malformed: npy_no_shape.npy", "[malformed][npy]") {
+  const std::string p = corpus("npy_no_shape.npy");
+  CHECK(error_of([&] { read_npy(p); }) == p + ": .npy header has no 'shape' key");
+}
+
+// safetensors ---------------------------------------------------------------------------------
+
+TEST_CASE("malformed: st_empty.safetensors", "[malformed][safetensors]") {
+  const std::string p = corpus("st_empty.safetensors");
+  CHECK(error_of([&] { read_safetensors(p); }) == p + ": not a safetensors file (0 bytes, no header length)");
+}
+
+TEST_CASE("malformed: st_header_length_past_end.safetensors", "[malformed][safetensors]") {
+  const std::string p = corpus("st_header_length_past_end.safetensors");
+  CHECK(error_of([&] { read_safetensors(p); }) ==
+        p + ": safetensors header length 4096 runs past the end of the file (70 bytes)");
+}
+
+TEST_CASE("malformed: st_offsets_beyond_file.safetensors", "[malformed][safetensors]") {
+  const std::string p = corpus("st_offsets_beyond_file.safetensors");
+  CHECK(error_of([&] { read_safetensors(p); }) == p + ": tensor 'w': data_offsets [0,16] lie outside the data (8 bytes)");
+}
+
+TEST_CASE("malformed: st_offsets_negative.safetensors", "[malformed][safetensors]") {
+  const std::string p = corpus("st_offsets_negative.safetensors");
+  CHECK(error_of([&] { read_safetensors(p); }) == p + ": tensor 'w': data_offsets must be two non-negative integers");
+}
+
+TEST_CASE("malformed: st_wrong_dtype.safetensors", "[malformed][safetensors]") {
+  const std::string p = corpus("st_wrong_dtype.safetensors");
+  CHECK(error_of([&] { read_safetensors(p); }) ==
+        p + ": tensor 'w': unsupported dtype 'I32' (need F32, F64, F16, BF16 or I64)");
+}
+
+TEST_CASE("malformed: st_dtype_not_string.safetensors", "[malformed][safetensors]") {
+  const std::string p = corpus("st_dtype_not_string.safetensors");
+  CHECK(error_of([&] { read_safetensors(p); }) == p + ": tensor 'w': dtype is not a string");
+}
+
+// PNG (through stb) ---------------------------------------------------------------------------
+
+TEST_CASE("malformed: png_empty.png", "[malformed][image]") {
+  const std::string p = corpus("png_empty.png");
+  CHECK(error_of([&] { read_image(p); }) == p + ": cannot decode image (Image not of any known type, or corrupt)");
+}
+
+TEST_CASE("malformed: png_not_an_image.png", "[malformed][image]") {
+  const std::string p = corpus("png_not_an_image.png");
+  CHECK(error_of([&] { read_image(p); }) == p + ": cannot decode image (Image not of any known type, or corrupt)");
+}
+
+TEST_CASE("malformed: png_truncated.png", "[malformed][image]") {
+  const std::string p = corpus("png_truncated.png");
+  CHECK(error_of([&] { read_image(p); }) == p + ": cannot decode image (Corrupt PNG)");
+}
+
+TEST_CASE("malformed: png_absurd_dimensions.png (100000 x 100000)", "[malformed][image]") {
+  const std::string p = corpus("png_absurd_dimensions.png");
+  CHECK(error_of([&] { read_image(p); }) == p + ": cannot decode image (Image too large to decode)");
+}
+
+// pose files, times.txt, calib.txt ------------------------------------------------------------
+
+TEST_CASE("malformed: pose_kitti_9_columns.txt", "[malformed][pose_file]") {
+  const std::string p = corpus("pose_kitti_9_columns.txt");
+  CHECK(error_of([&] { read_pose_file(p); }) == p + ":2: expected 12 numbers (or 13 with a leading frame index), got 9");
+}
+
+TEST_CASE("malformed: pose_kitti_nan.txt", "[malformed][pose_file]") {
+  const std::string p = corpus("pose_kitti_nan.txt");
+  CHECK(error_of([&] { read_kitti_poses(p); }) == p + ":2: non-finite value 'NaN'");
+}
+
+TEST_CASE("malformed: pose_tum_7_columns.txt", "[malformed][pose_file]") {
+  const std::string p = corpus("pose_tum_7_columns.txt");
+  CHECK(error_of([&] { read_pose_file(p); }) == p + ":2: expected 8 numbers (TUM: t tx ty tz qx qy qz qw), got 7");
+}
+
+TEST_CASE("malformed: times_two_columns.txt", "[malformed][pose_file]") {
+  const std::string p = corpus("times_two_columns.txt");
+  CHECK(error_of([&] { read_timestamps(p); }) == p + ":2: expected one timestamp, got 2 numbers");
+}
+
+TEST_CASE("malformed: calib_no_p2.txt", "[malformed][calib]") {
+  const std::string p = corpus("calib_no_p2.txt");
+  const KittiCalib c = read_kitti_calib(p);  // P0 and P1 are well-formed
+  CHECK(error_of([&] { camera_intrinsics(c, 2, p); }) == p + ": no 'P2:' line (the intrinsics of camera 2)");
+}
+
+TEST_CASE("malformed: calib_p2_third_row.txt", "[malformed][calib]") {
+  const std::string p = corpus("calib_p2_third_row.txt");
+  const KittiCalib c = read_kitti_calib(p);
+  CHECK(error_of([&] { camera_intrinsics(c, 2, p); }) == p + ":1: P2: the third row must start with 0 0 1 (got 0 0 2)");
+}
+
+// training configuration ----------------------------------------------------------------------
+
+TEST_CASE("malformed: config_wrong_type.json", "[malformed][config]") {
+  const std::string p = corpus("config_wrong_type.json");
+  CHECK(error_of([&] { train::read_config(p); }) == p + ": key 'dataset.train_sequences' must be a list of strings");
+}
+
+TEST_CASE("malformed: config_unknown_key.json", "[malformed][config]") {
+  const std::string p = corpus("config_unknown_key.json");
+  CHECK(error_of([&] { train::read_config(p); }) == p + ": unknown key 'optimiser'");
+}
+
+TEST_CASE("malformed: config_truncated.json", "[malformed][config]") {
+  const std::string p = corpus("config_truncated.json");
+  const std::string m = error_of([&] { train::read_config(p); });
+  // nlohmann's own text follows; its position and wording are checked, not its error number
+  CHECK_THAT(m, Catch::StartsWith(p + ": not valid JSON (") && Catch::Contains("unexpected end of input"));
+  CHECK(m.find('\n') == std::string::npos);
+}
