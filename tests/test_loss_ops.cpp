@@ -290,7 +290,7 @@ TEST_CASE("auto-mask keeps pixels where warping beats the identity", "[masks]") 
   CHECK(mask(0, 0, 0, 1) == 1.0);
 }
 
-TEST_CASE("smoothness gradient on mean-normalised depth; scale invariance", "[smoothness][gradcheck]") {
+TEST_CASE("smoothness gradient on mean-normalised depth, scale invariance", "[smoothness][gradcheck]") {
   Tensor4<double> D = random_tensor(16, 2, 1, 5, 6, 1, 5), img = random_tensor(17, 2, 3, 5, 6, -1, 1);
   SmoothnessCache<double> c;
   const double s1 = smoothness_forward(D, img, c);
@@ -453,7 +453,7 @@ TEST_CASE("presets and switches", "[config][errors]") {
   CHECK(sc.masked_mean.rule == MaskedMeanRule::count);
   CHECK_THROWS_WITH(LossConfig::preset_config("monodepth"), Catch::Contains("monodepth"));
   LossConfig c;
-  for (const auto& key : LossConfig::option_names()) CHECK_THROWS(c.set(key, "not-a-value"));
+  for (const auto& key : LossConfig::option_names()) CHECK_THROWS_WITH(c.set(key, "not-a-value"), Catch::Contains("'not-a-value'"));
   c.set("w_geo", "0.25");
   CHECK(c.w_geo == 0.25);
   CHECK_THROWS_WITH(c.set("w_sky", "1"), Catch::Contains("w_sky"));

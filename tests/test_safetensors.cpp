@@ -7,10 +7,10 @@
 #include <fstream>
 #include <sstream>
 #include <string>
-#include <sys/stat.h>
 #include <vector>
 
 #include "coprou/io/safetensors.hpp"
+#include "skip.hpp"
 
 using namespace coprou;
 
@@ -121,11 +121,7 @@ TEST_CASE("safetensors F16 and BF16 are widened exactly", "[safetensors]") {
 
 TEST_CASE("safetensors reads the reference PoseNet file", "[safetensors][parity]") {
   const std::string dir = std::string(COPROU_SHARED_DIR) + "/parity/posenet-s3";
-  struct stat st;
-  if (stat((dir + "/posenet.safetensors").c_str(), &st) != 0) {
-    WARN("skipped: " << dir << " not found");
-    return;
-  }
+  fixtures_skip::require(dir + "/posenet.safetensors");
   const auto f = read_safetensors(dir + "/posenet.safetensors");
   CHECK(f.tensors.size() == 130);
   std::ifstream names(dir + "/names.txt");
@@ -180,6 +176,10 @@ TEST_CASE("safetensors rejects malformed files with one line naming file and ten
   CHECK_THAT(read_error("meta.safetensors", file_with_header(R"({"__metadata__":{"k":1}})", "")),
              Catch::Contains("__metadata__"));
   CHECK_THAT(read_error("missing.safetensors", ""), Catch::Contains("no header length"));
+  // 2^61 float64s are 2^64 bytes, which wraps round to the 0 bytes data_offsets [0,0] give.
+  CHECK_THAT(read_error("wrap.safetensors",
+                        file_with_header(R"({"t":{"dtype":"F64","shape":[2305843009213693952],"data_offsets":[0,0]}})", "")),
+             Catch::Contains("'t': shape is too large"));
   CHECK_THROWS_WITH(read_safetensors(tmp_path("does-not-exist.safetensors")), Catch::Contains("cannot open"));
 
   // A good file for comparison, and type errors when reading values.
