@@ -51,7 +51,7 @@ TEST_CASE("coprou: usage on stdout when asked, on stderr with exit 1 when bare",
   CHECK(unknown.err == "coprou: error: unknown command 'frobnicate' (see coprou --help)\n");
 }
 
-TEST_CASE("coprou: an option given twice is one line; --set repeats and each applies", "[cli][errors]") {
+TEST_CASE("coprou: an option given twice is one line, --set repeats and each applies", "[cli][errors]") {
   const std::string dir = cli_test::scratch("test_cli", "twice");
   const auto twice = cli_test::run("vo --weights a --weights b --sequence s --out o", dir);
   CHECK(twice.status == 1);

@@ -7,7 +7,7 @@
 
 #include <string>
 
-#include "coprou/core/npy.hpp"
+#include "coprou/io/npy.hpp"
 #include "coprou/io/calib.hpp"
 #include "coprou/io/image.hpp"
 #include "coprou/io/pose_file.hpp"
