@@ -252,7 +252,7 @@ std::map<std::string, std::vector<float>> model_tensors(const std::string& path)
 }
 }  // namespace
 
-TEST_CASE("train: a non-finite gradient skips the update; too many in a row stop with the last good state",
+TEST_CASE("train: a non-finite gradient skips the update, too many in a row stop with the last good state",
           "[train][numerics]") {
   const std::string cfg = write_config("nan", tiny_config());
   const std::string a = base_dir() + "/run_nan1", b = base_dir() + "/run_nan3";
