@@ -110,12 +110,12 @@ TEST_CASE("malformed: st_dtype_not_string.safetensors", "[malformed][safetensors
 
 TEST_CASE("malformed: png_empty.png", "[malformed][image]") {
   const std::string p = corpus("png_empty.png");
-  CHECK(error_of([&] { read_image(p); }) == p + ": cannot decode image (Image not of any known type, or corrupt)");
+  CHECK(error_of([&] { read_image(p); }) == p + ": empty file, not an image");
 }
 
 TEST_CASE("malformed: png_not_an_image.png", "[malformed][image]") {
   const std::string p = corpus("png_not_an_image.png");
-  CHECK(error_of([&] { read_image(p); }) == p + ": cannot decode image (Image not of any known type, or corrupt)");
+  CHECK(error_of([&] { read_image(p); }) == p + ": not a PNG or JPEG file (no PNG or JPEG signature at the start)");
 }
 
 TEST_CASE("malformed: png_truncated.png", "[malformed][image]") {
@@ -123,9 +123,32 @@ TEST_CASE("malformed: png_truncated.png", "[malformed][image]") {
   CHECK(error_of([&] { read_image(p); }) == p + ": cannot decode image (Corrupt PNG)");
 }
 
+// Sizes are checked from the header before stb decodes: 100000 x 100000 is beyond a side, and a
+// valid 12000 x 12000 header with a few bytes of data (it would inflate to 432 MB) beyond the
+// pixel count.
 TEST_CASE("malformed: png_absurd_dimensions.png (100000 x 100000)", "[malformed][image]") {
   const std::string p = corpus("png_absurd_dimensions.png");
-  CHECK(error_of([&] { read_image(p); }) == p + ": cannot decode image (Image too large to decode)");
+  CHECK(error_of([&] { read_image(p); }) ==
+        p + ": the image is 100000x100000, beyond the 16384 px a side and 134217728 pixels coprou reads");
+}
+
+TEST_CASE("malformed: png_inflates_huge.png (12000 x 12000 header, tiny data)", "[malformed][image]") {
+  const std::string p = corpus("png_inflates_huge.png");
+  CHECK(error_of([&] { read_image(p); }) ==
+        p + ": the image is 12000x12000, beyond the 16384 px a side and 134217728 pixels coprou reads");
+}
+
+// The formats of the public proofs of concept of CVE-2021-42716 (a 16-bit PGM) and CVE-2023-45661
+// (a GIF) — made here, the originals are not reachable — named .png: refused by the signature
+// check, before any stb code runs.
+TEST_CASE("malformed: image_pgm16.png (a 16-bit PGM)", "[malformed][image]") {
+  const std::string p = corpus("image_pgm16.png");
+  CHECK(error_of([&] { read_image(p); }) == p + ": not a PNG or JPEG file (no PNG or JPEG signature at the start)");
+}
+
+TEST_CASE("malformed: image_gif.png (a GIF)", "[malformed][image]") {
+  const std::string p = corpus("image_gif.png");
+  CHECK(error_of([&] { read_image(p); }) == p + ": not a PNG or JPEG file (no PNG or JPEG signature at the start)");
 }
 
 // pose files, times.txt, calib.txt ------------------------------------------------------------

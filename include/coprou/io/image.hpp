@@ -3,6 +3,7 @@
 // includes this header has its own private copy and no symbols clash with a user's own stb.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -23,6 +24,7 @@
 #define STBI_ONLY_PNG
 #define STBI_ONLY_JPEG
 #define STBI_FAILURE_USERMSG
+#define STBI_MAX_DIMENSIONS 16384  // stb's own limit too, behind the checks of read_image
 #include <stb/stb_image.h>
 #define STB_IMAGE_WRITE_STATIC
 #define STB_IMAGE_WRITE_IMPLEMENTATION
@@ -42,13 +44,37 @@ struct Image8 {
   uint8_t at(int y, int x, int c) const { return pixels[(static_cast<size_t>(y) * width + x) * channels + c]; }
 };
 
-/// Reads a PNG or JPEG, converted to `channels` channels (3 = RGB).
+/// The largest image read_image decodes: 16384 px a side and 2^27 pixels (384 MiB as RGB).
+constexpr int kMaxImageSide = 16384;
+constexpr int64_t kMaxImagePixels = int64_t(1) << 27;
+
+/// Reads a PNG or JPEG, converted to `channels` channels (3 = RGB). Before stb decodes anything,
+/// the file must start with the PNG or JPEG signature (stb is compiled with those two formats
+/// only) and its header's size must be within kMaxImageSide and kMaxImagePixels.
 inline Image8 read_image(const std::string& path, int channels = 3) {
   const std::vector<char> bytes = read_file_bytes(path);
+  if (bytes.empty()) fail(path, ": empty file, not an image");
+  if (bytes.size() > size_t(1) << 30) fail(path, ": ", bytes.size(), " bytes, too large for an image file");
+  const auto* u = reinterpret_cast<const unsigned char*>(bytes.data());
+  static const unsigned char png_magic[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+  const bool png = bytes.size() >= 8 && std::equal(png_magic, png_magic + 8, u);
+  const bool jpeg = bytes.size() >= 3 && u[0] == 0xff && u[1] == 0xd8 && u[2] == 0xff;
+  if (!png && !jpeg) fail(path, ": not a PNG or JPEG file (no PNG or JPEG signature at the start)");
+  auto check_size = [&](int64_t w, int64_t h) {
+    if (w > kMaxImageSide || h > kMaxImageSide || w * h > kMaxImagePixels)
+      fail(path, ": the image is ", w, "x", h, ", beyond the ", kMaxImageSide, " px a side and ", kMaxImagePixels,
+           " pixels coprou reads");
+  };
+  if (png && bytes.size() >= 24 && std::equal(u + 12, u + 16, "IHDR")) {  // the size, before stb reads it
+    auto be32 = [&](size_t at) { return (int64_t(u[at]) << 24) | (u[at + 1] << 16) | (u[at + 2] << 8) | u[at + 3]; };
+    check_size(be32(16), be32(20));
+  }
+  int w = 0, h = 0, n = 0;
+  const int len = static_cast<int>(bytes.size());
+  if (!stbi_info_from_memory(u, len, &w, &h, &n)) fail(path, ": cannot decode image (", stbi_failure_reason(), ")");
+  check_size(w, h);
   Image8 img;
-  int n = 0;
-  unsigned char* data = stbi_load_from_memory(reinterpret_cast<const unsigned char*>(bytes.data()),
-                                              static_cast<int>(bytes.size()), &img.width, &img.height, &n, channels);
+  unsigned char* data = stbi_load_from_memory(u, len, &img.width, &img.height, &n, channels);
   if (!data) fail(path, ": cannot decode image (", stbi_failure_reason(), ")");
   img.channels = channels;
   img.pixels.assign(data, data + static_cast<size_t>(img.width) * img.height * channels);
