@@ -48,20 +48,6 @@ const char* kUsage =
     "early) gets t_err = r_err = 0 as in the reference tool, a warning on stderr and\n"
     "\"no_segments\": true; it is left out of the mean and median of t_err and r_err.\n";
 
-std::vector<std::string> split_list(const std::string& s) {
-  std::vector<std::string> out;
-  size_t start = 0;
-  while (true) {
-    const size_t comma = s.find(',', start);
-    const std::string item = s.substr(start, comma == std::string::npos ? std::string::npos : comma - start);
-    if (item.empty()) fail("eval: empty file name in the list '", s, "'");
-    out.push_back(item);
-    if (comma == std::string::npos) break;
-    start = comma + 1;
-  }
-  return out;
-}
-
 struct Job {
   std::string name, gt, pred;
 };
@@ -101,7 +87,8 @@ int run_eval(const std::vector<std::string>& argv) {
     jobs = jobs_from_dirs(args.require("gt-dir"), args.require("pred-dir"));
     multi = true;
   } else {
-    const std::vector<std::string> gts = split_list(args.require("gt")), preds = split_list(args.require("pred"));
+    const std::vector<std::string> gts = cli::split_list(args.require("gt"), "eval: --gt"),
+                                   preds = cli::split_list(args.require("pred"), "eval: --pred");
     if (gts.size() != preds.size())
       fail("eval: ", gts.size(), " --gt files but ", preds.size(), " --pred files (they are paired in order)");
     std::set<std::string> seen;

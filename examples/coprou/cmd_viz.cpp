@@ -4,7 +4,6 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <sstream>
 #include <string>
 #include <vector>
 
@@ -46,15 +45,6 @@ const char* kHelp =
     "DIR/trajectory_axes.svg (x, y, z against the frame index), and prints ATE and t_err.\n";
 
 namespace fs = std::filesystem;
-
-std::vector<std::string> split_commas(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ','))
-    if (!item.empty()) out.push_back(item);
-  return out;
-}
 
 coprou::Image8 gray(const std::vector<float>& m, int W, int H) {
   coprou::Image8 img;
@@ -175,9 +165,9 @@ int run_maps(const coprou::cli::Args& args) {
 int run_trajectory(const coprou::cli::Args& args) {
   using namespace coprou;
   const std::string gt = args.require("gt"), out = args.require("out");
-  const std::vector<std::string> files = split_commas(args.require("poses"));
-  std::vector<std::string> labels = split_commas(args.get("labels", ""));
-  if (files.empty()) fail("viz: --poses needs at least one file");
+  const std::vector<std::string> files = cli::split_list(args.require("poses"), "viz: --poses");
+  std::vector<std::string> labels;
+  if (args.has("labels")) labels = cli::split_list(args.require("labels"), "viz: --labels");
   if (!labels.empty() && labels.size() != files.size())
     fail("viz: --labels has ", labels.size(), " names for ", files.size(), " pose files");
   for (size_t i = labels.size(); i < files.size(); ++i) labels.push_back(fs::path(files[i]).stem().string());
