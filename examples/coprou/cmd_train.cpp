@@ -31,6 +31,7 @@
 #include "coprou/train/init.hpp"
 #include "coprou/train/step.hpp"
 #include "coprou/train/validate.hpp"
+#include "coprou/train/vit_features.hpp"
 #include "train_report.hpp"
 
 namespace {
@@ -87,12 +88,49 @@ void apply_override(nlohmann::ordered_json& j, const std::string& kv, const std:
   }
 }
 
-template <typename T>
-void save_network_pair(coprou::train::VoModel<T>& model, const std::string& dir) {
+template <typename Model>
+void save_network_pair(Model& model, const std::string& dir) {
+  using T = float;
   fs::create_directories(dir);
   coprou::nn::save_weights<T>(model.pose, dir + "/posenet.safetensors");
   coprou::nn::save_weights<T>(model.depth, dir + "/depthnet.safetensors");
 }
+
+/// What the loop needs besides the model: the configuration, the data and the run's options.
+struct Run {
+  coprou::train::TrainConfig cfg;
+  coprou::LossConfig loss;
+  std::string run_dir, resolved;
+  bool resume = false, quiet = false;
+  long long stop_after = -1;
+  coprou::train::KittiDataset* data = nullptr;
+  coprou::train::KittiDataset* val_data = nullptr;
+  coprou::train::AugmentOptions aug;
+  bool augment = false;
+  int64_t total_steps = 0;
+};
+
+/// The paper's DepthNet: the backbone (and the head, when the file has one) from
+/// model.depth_weights. Returns what was loaded, for the log.
+std::string load_vit_weights(coprou::train::VitVoModel<float>& model, const std::string& path) {
+  using namespace coprou;
+  const SafeTensorsFile f = read_safetensors(path);
+  bool has_head = false;
+  for (const auto& t : f.tensors) has_head |= t.name.rfind("depth_head.", 0) == 0;
+  if (has_head) {
+    nn::load_weights<float>(model.depth, f);
+    return "backbone and DPT head from " + path;
+  }
+  struct Backbone {
+    nn::Vit<float>& vit;
+    void visit(const std::string& p, const nn::ParamVisitor<float>& fn) { vit.visit(p + "pretrained.", fn); }
+  } backbone{model.depth.pretrained};
+  nn::load_weights<float>(backbone, f);
+  return "backbone from " + path + ", DPT head random (seed)";
+}
+
+template <typename Model>
+int train_loop(Model& model, Run& r);
 
 }  // namespace
 
@@ -154,9 +192,46 @@ int run_train(const std::vector<std::string>& argv_in) {
   const int64_t steps_per_epoch = (data.size() + cfg.batch_size - 1) / cfg.batch_size;
   const int64_t total_steps = cfg.epochs > 0 ? cfg.epochs * steps_per_epoch : cfg.steps;
 
-  // Model and optimiser (per-network learning rates as parameter groups).
+  Run r;
+  r.cfg = cfg, r.loss = loss, r.run_dir = run_dir, r.resolved = resolved;
+  r.resume = resume, r.quiet = quiet, r.stop_after = stop_after;
+  r.data = &data, r.val_data = val_data.get(), r.aug = aug, r.augment = augment, r.total_steps = total_steps;
+  // The model, from the seed (the ViT backbone from its file); the run directory is not touched yet.
+  if (cfg.vit()) {
+    const auto ns = cfg.net_width > 0 ? std::make_pair(cfg.net_width, cfg.net_height)
+                                      : vit_net_size(cfg.width, cfg.height, std::min(cfg.width, cfg.height));
+    train::VitVoModel<T> model(cfg.pose_width, ns.first, ns.second);
+    train::init_weights(model, cfg.seed);
+    const std::string loaded = load_vit_weights(model, cfg.depth_weights);
+    if (!quiet)
+      std::cerr << "coprou train: DepthNet vits-dpt at " << ns.first << "x" << ns.second << ": " << loaded << "\n";
+    return train_loop(model, r);
+  }
   train::VoModel<T> model(cfg.depth_width, cfg.pose_width, 4);
-  coprou::train::init_weights(model, cfg.seed);
+  train::init_weights(model, cfg.seed);
+  return train_loop(model, r);
+}
+
+namespace {
+
+template <typename Model>
+int train_loop(Model& model, Run& r) {
+  using namespace coprou;
+  using T = float;
+  constexpr bool kVit = std::is_same<Model, train::VitVoModel<T>>::value;
+  const train::TrainConfig& cfg = r.cfg;
+  const LossConfig& loss = r.loss;
+  const std::string& run_dir = r.run_dir;
+  const std::string& resolved = r.resolved;
+  bool resume = r.resume;
+  const bool quiet = r.quiet;
+  const long long stop_after = r.stop_after;
+  train::KittiDataset& data = *r.data;
+  train::KittiDataset* val_data = r.val_data;
+  const train::AugmentOptions& aug = r.aug;
+  const bool augment = r.augment;
+  const int64_t total_steps = r.total_steps;
+  // The optimiser (per-network learning rates as parameter groups).
   nn::AdamWOptions ao;
   ao.lr = cfg.lr;
   ao.weight_decay = cfg.weight_decay;
@@ -208,9 +283,19 @@ int run_train(const std::vector<std::string>& argv_in) {
 
   std::signal(SIGINT, on_stop_signal);
   std::signal(SIGTERM, on_stop_signal);
-  train::TrainStep<T> trainer(loss), warmup_trainer(cfg.warmup_loss_config());
+  train::TrainStep<T, Model> trainer(loss), warmup_trainer(cfg.warmup_loss_config());
   trainer.sigma_grad_scale = cfg.sigma_grad_scale;
   train::Batch<T> batch;
+  // vits-dpt: the frozen backbone's features of each frame, computed once and cached
+  train::VitBatchFeatures<T> vit_features;
+  std::unique_ptr<train::VitFeatureCache<T>> feature_cache;
+  if (kVit && cfg.feature_cache == "memory") {
+    train::FeatureCacheOptions fo;
+    fo.memory_bytes = size_t(cfg.feature_cache_mib) << 20;
+    fo.disk_bytes = size_t(cfg.feature_cache_disk_mib) << 20;
+    fo.disk_dir = run_dir + "/feature_cache";
+    feature_cache.reset(new train::VitFeatureCache<T>(fo));
+  }
   train::SampleOrder order;
   std::vector<int64_t> indices;
   train_report::Progress progress(total_steps, cfg.batch_size, quiet || !isatty(2));
@@ -225,10 +310,10 @@ int run_train(const std::vector<std::string>& argv_in) {
     train::ValidationOptions vo;
     vo.loss = loss;
     for (int q = 0; q < int(val_data->sequence_names().size()); ++q) {
-      const train::ValidationResult r = train::validate_sequence(model, *val_data, q, vo);
-      const nlohmann::ordered_json j = train_report::validation_json(r);
+      const train::ValidationResult res = train::validate_sequence(model, *val_data, q, vo);
+      const nlohmann::ordered_json j = train_report::validation_json(res);
       log << nlohmann::ordered_json{{"step", s}, {"validation", j}}.dump() << "\n" << std::flush;
-      progress.message(train_report::validation_line(s, r));
+      progress.message(train_report::validation_line(s, res));
     }
   };
 
@@ -263,6 +348,10 @@ int run_train(const std::vector<std::string>& argv_in) {
     in.tgt = &batch.tgt;
     in.refs = {&batch.refs[0], &batch.refs[1]};
     in.intrinsics = &batch.intrinsics;
+    if constexpr (kVit) {
+      vit_features.gather(model, data, batch, feature_cache.get());
+      in.features = {&vit_features.slot(0), &vit_features.slot(1), &vit_features.slot(2)};
+    }
     // The BatchNorm buffers move in every forward; a skipped step puts them back (a NaN batch
     // must not poison the running statistics).
     buffers_before.clear();
@@ -325,19 +414,25 @@ int run_train(const std::vector<std::string>& argv_in) {
   save_network_pair(model, run_dir + "/final");
   validate(step);
   const double secs = std::chrono::duration<double>(Clock::now() - t_start).count();
-  write_file_atomic(run_dir + "/train_summary.json",
-                    nlohmann::ordered_json{{"steps", step},
-                                           {"train_seconds", progress.train_seconds()},
-                                           {"wall_seconds", secs},
-                                           {"images_per_second", progress.images_per_second()},
-                                           {"samples", data.size()}}
-                            .dump(2) +
-                        "\n");
+  nlohmann::ordered_json summary{{"steps", step},
+                                 {"train_seconds", progress.train_seconds()},
+                                 {"wall_seconds", secs},
+                                 {"images_per_second", progress.images_per_second()},
+                                 {"samples", data.size()}};
+  if (feature_cache) {
+    const auto& st = feature_cache->stats();
+    summary["feature_cache"] = {{"computed", st.computed},
+                                {"memory_hits", st.memory_hits},
+                                {"disk_hits", st.disk_hits},
+                                {"memory_mib", double(st.memory_bytes) / (1 << 20)},
+                                {"disk_mib", double(st.disk_bytes) / (1 << 20)}};
+    feature_cache->clear_disk();
+  }
+  write_file_atomic(run_dir + "/train_summary.json", summary.dump(2) + "\n");
   std::cerr << "coprou train: " << step << " steps in " << progress.train_seconds() << " s; final weights in "
             << run_dir << "/final\n";
   return 0;
 }
 
-namespace {
 coprou::cli::Command reg("train", "train the DepthNet and PoseNet on a KITTI-layout dataset", kHelp, run_train);
 }  // namespace

@@ -25,9 +25,9 @@ namespace coprou {
 namespace train {
 
 /// The model and its optimiser as one visitable module (for save_weights / load_weights).
-template <typename T>
+template <typename T, typename Model = VoModel<T>>
 struct TrainingState {
-  VoModel<T>& model;
+  Model& model;
   nn::AdamW<T>& optimizer;
   void visit(const std::string& prefix, const nn::ParamVisitor<T>& fn) {
     model.visit(prefix, fn);
@@ -48,9 +48,9 @@ inline std::string checkpoint_name(int64_t step) {
   return buf;
 }
 
-template <typename T>
-void save_checkpoint(const std::string& path, VoModel<T>& model, nn::AdamW<T>& opt, const CheckpointInfo& info) {
-  TrainingState<T> state{model, opt};
+template <typename T, typename Model>
+void save_checkpoint(const std::string& path, Model& model, nn::AdamW<T>& opt, const CheckpointInfo& info) {
+  TrainingState<T, Model> state{model, opt};
   const std::map<std::string, std::string> meta = {{"format", "coprou-checkpoint"},
                                                    {"version", "1"},
                                                    {"step", std::to_string(info.step)},
@@ -61,8 +61,8 @@ void save_checkpoint(const std::string& path, VoModel<T>& model, nn::AdamW<T>& o
 }
 
 /// Loads a checkpoint into `model` and `opt` (every tensor must be there with its shape).
-template <typename T>
-CheckpointInfo load_checkpoint(const std::string& path, VoModel<T>& model, nn::AdamW<T>& opt) {
+template <typename T, typename Model>
+CheckpointInfo load_checkpoint(const std::string& path, Model& model, nn::AdamW<T>& opt) {
   const SafeTensorsFile f = read_safetensors(path);
   auto meta = [&](const char* key) -> std::string {
     auto it = f.metadata.find(key);
@@ -80,7 +80,7 @@ CheckpointInfo load_checkpoint(const std::string& path, VoModel<T>& model, nn::A
     fail(path, ": malformed step or seed in the metadata");
   }
   info.config_json = meta("config");
-  TrainingState<T> state{model, opt};
+  TrainingState<T, Model> state{model, opt};
   nn::LoadOptions lo;
   lo.ignore_prefix.clear();
   nn::load_weights<T>(state, f, lo);

@@ -12,7 +12,13 @@
 //    "lr_schedule": {"milestones": [], "gamma": 0.5},
 //    "augment": {"flip": true, "scale_crop": 0.15, "keep_original_intrinsics": false},
 //    "loss": {"scales": 1, …any LossConfig option…},
-//    "model": {"depth_width": 1.0, "pose_width": 1.0}}
+//    "model": {"depth_width": 1.0, "pose_width": 1.0, "depth_arch": "resnet", "depth_weights": "",
+//              "net_width": 0, "net_height": 0, "feature_cache": "memory",
+//              "feature_cache_mib": 2048, "feature_cache_disk_mib": 0}}
+// model.depth_arch "vits-dpt" trains the paper's DepthNet: the frozen ViT-S/14 from
+// model.depth_weights (`pretrained.*`; `depth_head.*` too if the head should start from it),
+// input net_width×net_height (0: the released rounding to multiples of 14 with S = min(width,
+// height)), the DPT head trained, the backbone's features cached (train/vit_features.hpp).
 #pragma once
 
 #include <cmath>
@@ -58,6 +64,12 @@ struct TrainConfig {
   std::string preset = "coprou-official";
   nlohmann::ordered_json loss_overrides = nlohmann::ordered_json::object();
   double depth_width = 1.0, pose_width = 1.0;
+  std::string depth_arch = "resnet";  ///< resnet | vits-dpt
+  std::string depth_weights;          ///< vits-dpt: the backbone's weights (safetensors)
+  int net_width = 0, net_height = 0;  ///< vits-dpt: the backbone's input size; 0 = the released rule
+  std::string feature_cache = "memory";  ///< vits-dpt: memory | off
+  int64_t feature_cache_mib = 2048, feature_cache_disk_mib = 0;
+  bool vit() const { return depth_arch == "vits-dpt"; }
   /// The first N steps train without uncertainty (σ_eff `none`, plain geometry weighting), then
   /// the preset's σ_eff: from random weights Σ → 0 otherwise drags the shared decoder into a
   /// saturated, constant depth within a few dozen steps (docs/training.md).
@@ -240,6 +252,23 @@ inline TrainConfig config_from_json(const nlohmann::ordered_json& j, const std::
     Section m = top.sub("model");
     m.number("depth_width", c.depth_width, 0.01, 4);
     m.number("pose_width", c.pose_width, 0.01, 4);
+    m.str("depth_arch", c.depth_arch);
+    if (c.depth_arch != "resnet" && c.depth_arch != "vits-dpt")
+      m.bad("depth_arch", "must be resnet or vits-dpt (got '" + c.depth_arch + "')");
+    m.str("depth_weights", c.depth_weights);
+    if (c.vit() && c.depth_weights.empty())
+      m.bad("depth_weights", "is required with depth_arch vits-dpt (the ViT-S/14 backbone's weights, safetensors "
+                             "with the released names pretrained.*; tools/convert_checkpoint.py converts a .pth)");
+    m.integer("net_width", c.net_width, 0, 4096);
+    m.integer("net_height", c.net_height, 0, 4096);
+    if (c.net_width % 14) m.bad("net_width", "must be a multiple of 14 (or 0)");
+    if (c.net_height % 14) m.bad("net_height", "must be a multiple of 14 (or 0)");
+    if ((c.net_width == 0) != (c.net_height == 0)) m.bad("net_width", "and model.net_height must both be 0 or both set");
+    m.str("feature_cache", c.feature_cache);
+    if (c.feature_cache != "memory" && c.feature_cache != "off")
+      m.bad("feature_cache", "must be memory or off (got '" + c.feature_cache + "')");
+    m.integer("feature_cache_mib", c.feature_cache_mib, 0, 1 << 24);
+    m.integer("feature_cache_disk_mib", c.feature_cache_disk_mib, 0, 1 << 24);
     m.finish();
   }
   {
@@ -262,6 +291,9 @@ inline TrainConfig config_from_json(const nlohmann::ordered_json& j, const std::
     }
     l.finish();
   }
+  if (c.vit() && c.feature_cache != "off" && c.scale_crop > 0)
+    fail(file, ": key 'augment.scale_crop' must be 0 with model.depth_arch vits-dpt and its feature cache (a scaled "
+         "crop changes the image, so the backbone's features could not be reused); or set model.feature_cache to \"off\"");
   top.finish();
   return c;
 }
@@ -312,7 +344,11 @@ inline nlohmann::ordered_json config_to_json(const TrainConfig& c) {
   j["lr_schedule"] = {{"milestones", c.milestones}, {"gamma", c.gamma}};
   j["augment"] = {{"flip", c.flip}, {"scale_crop", c.scale_crop}, {"keep_original_intrinsics", c.keep_original_intrinsics}};
   j["loss"] = c.loss_overrides;
-  j["model"] = {{"depth_width", c.depth_width}, {"pose_width", c.pose_width}};
+  j["model"] = {{"depth_width", c.depth_width},     {"pose_width", c.pose_width},
+                {"depth_arch", c.depth_arch},       {"depth_weights", c.depth_weights},
+                {"net_width", c.net_width},         {"net_height", c.net_height},
+                {"feature_cache", c.feature_cache}, {"feature_cache_mib", c.feature_cache_mib},
+                {"feature_cache_disk_mib", c.feature_cache_disk_mib}};
   return j;
 }
 

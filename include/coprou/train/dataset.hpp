@@ -289,6 +289,8 @@ class KittiDataset {
 
   /// Frame t of a sequence's camera, RGB, resized to width×height.
   Image8 load_frame(int seq, int camera, int t) { return frame(seq, camera, t); }
+  /// The same without a copy: valid until the next call that loads a frame.
+  const Image8& frame_image(int seq, int camera, int t) { return frame(seq, camera, t); }
 
   /// Camera-to-world poses of ROOT/poses/NN.txt, or nothing when the file is absent.
   std::optional<std::vector<Eigen::Matrix4d>> ground_truth_poses(int seq) const {

@@ -14,8 +14,11 @@ namespace train {
 /// torchvision's ResNet convs kaiming-normal (fan_out, ReLU: std = √(2/(C_out·k²))), the decoder
 /// convs PyTorch's Conv2d default (weight and bias uniform in ±1/√fan_in), BatchNorm γ = 1,
 /// β = 0. Each tensor draws from its own stream Rng(hash64(seed, tensor index)).
-template <typename T>
-void init_weights(VoModel<T>& model, uint64_t seed) {
+/// The same rule serves VitVoModel, whose visitor lists the PoseNet and the DPT head: the head's
+/// convolutions and transposed convolutions get PyTorch's default (fan_in = size(1)·k², as
+/// PyTorch computes it for both), the released head's initialisation.
+template <typename T, template <typename> class Model>
+void init_weights(Model<T>& model, uint64_t seed) {
   uint64_t index = 0;
   double last_fan_in = 1;
   model.visit("", nn::ParamVisitor<T>([&](nn::ParamRef<T>& r) {

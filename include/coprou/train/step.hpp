@@ -6,6 +6,9 @@
 //   4. the objective (any preset) on (I_t, I_k, K, D, Σ, poses)
 //   5. backward: objective → d D, d Σ, d pose → both networks (gradients accumulate over calls)
 //   6. the optimiser step (the caller's; `TrainStep::run` does 1–5)
+// With the paper's DepthNet (Model = VitVoModel) step 2 runs the DPT head on the frozen backbone's
+// features of each frame, which the caller gives (`StepInputs::features`: computed, or from the
+// feature cache of train/vit_features.hpp); backward stops at the head.
 // Every buffer is owned here and reused, so after the first step a step allocates nothing that
 // scales with the image (the objective's small per-term vectors aside).
 // Threads: with two or more OpenMP threads and `concurrent_networks` on, the DepthNet calls
@@ -18,6 +21,7 @@
 
 #include <array>
 #include <exception>
+#include <type_traits>
 #include <vector>
 
 #ifdef _OPENMP
@@ -39,10 +43,16 @@ struct StepInputs {
   const Tensor4<T>* tgt = nullptr;
   std::vector<const Tensor4<T>*> refs;
   const Tensor3<T>* intrinsics = nullptr;
+  /// VitVoModel only: the backbone's features ([B,384,h,w] × 4) of the target, then of each
+  /// reference, in the order of `refs`.
+  std::vector<const std::array<Tensor4<T>, 4>*> features;
 };
 
-template <typename T>
+template <typename T, typename Model = VoModel<T>>
 class TrainStep {
+  static constexpr bool kVit = std::is_same<Model, VitVoModel<T>>::value;
+  using DepthCache = std::conditional_t<kVit, nn::DptCache<T>, nn::DepthNetCache<T>>;
+
  public:
   explicit TrainStep(const LossConfig& cfg) : objective_(cfg) {}
   /// Scales the gradient that Σ sends back into the DepthNet (1: the exact gradient). Σ's own
@@ -57,7 +67,7 @@ class TrainStep {
   /// Steps 1–5: forward, the objective, backward into the model's parameter gradients. The same
   /// as `forward`, `objective_backward` and `networks_backward` in turn; between the last two a
   /// caller may read or change the gradients of the networks' outputs (`depth_grad`, `pose_grad`).
-  LossValues run(VoModel<T>& model, const StepInputs<T>& in) {
+  LossValues run(Model& model, const StepInputs<T>& in) {
     const LossValues v = forward(model, in);
     objective_backward();
     networks_backward(model);
@@ -65,8 +75,10 @@ class TrainStep {
   }
 
   /// Zeroes the parameter gradients, runs the networks in training mode and the objective.
-  LossValues forward(VoModel<T>& model, const StepInputs<T>& in) {
+  LossValues forward(Model& model, const StepInputs<T>& in) {
     check(in.tgt && in.intrinsics && !in.refs.empty(), "TrainStep: target, references and intrinsics are required");
+    if (kVit) check(in.features.size() == in.refs.size() + 1, "TrainStep: the ViT DepthNet needs the features of ",
+                    in.refs.size() + 1, " frames, got ", in.features.size());
     const size_t K = in.refs.size();
     const size_t F = K + 1;  // frames: target, then references
     nn::zero_grad<T>(model);
@@ -77,8 +89,14 @@ class TrainStep {
       for (size_t f = 0; f < F; ++f) {
         Frame& fr = frames_[f];
         fr.img = f == 0 ? in.tgt : in.refs[f - 1];
-        model.depth.forward(*fr.img, fr.cache);
-        nn::split_depth_sigma_forward(fr.cache.output(0), fr.depth, fr.sigma);
+        if constexpr (kVit) {
+          fr.features = in.features[f];
+          check(fr.features != nullptr, "TrainStep: no features for frame ", f);
+          model.depth.depth_head.forward(*fr.features, fr.img->dimension(2), fr.img->dimension(3), fr.cache);
+        } else {
+          model.depth.forward(*fr.img, fr.cache);
+        }
+        nn::split_depth_sigma_forward(output(fr.cache), fr.depth, fr.sigma);
       }
     };
     auto pose_forward = [&] {
@@ -129,17 +147,20 @@ class TrainStep {
 
   /// After `objective_backward`: the output gradients through both networks into the model's
   /// parameter gradients (accumulated over the DepthNet's frames and the PoseNet's pairs).
-  void networks_backward(VoModel<T>& model) {
+  void networks_backward(Model& model) {
     const bool with_sigma = objective_.config().uses_sigma();
     auto depth_backward = [&] {
       for (Frame& fr : frames_) {
-        resize_zero(d_out_, dims_of(fr.cache.output(0)));
+        resize_zero(d_out_, dims_of(output(fr.cache)));
         if (with_sigma && sigma_grad_scale != 1.0) {
           T* ds = fr.d_sigma.data();
           for (Index i = 0; i < fr.d_sigma.size(); ++i) ds[i] *= T(sigma_grad_scale);
         }
         nn::split_depth_sigma_backward(fr.depth, &fr.d_depth, with_sigma ? &fr.d_sigma : nullptr, d_out_);
-        model.depth.backward(*fr.img, {&d_out_, nullptr, nullptr, nullptr}, nullptr, fr.cache);
+        if constexpr (kVit)
+          model.depth.depth_head.backward(*fr.features, d_out_, {{nullptr, nullptr, nullptr, nullptr}}, fr.cache);
+        else
+          model.depth.backward(*fr.img, {&d_out_, nullptr, nullptr, nullptr}, nullptr, fr.cache);
       }
     };
     auto pose_backward = [&] {
@@ -159,7 +180,7 @@ class TrainStep {
   Tensor2<T>& pose_grad(size_t k, bool inverse) { return pairs_.at(2 * k + (inverse ? 1 : 0)).d_pose; }
   /// After `forward`: the networks' caches of frame f and of pair (k, inverse). Backward reads
   /// them, so a change made before `networks_backward` changes what it computes (diagnostics).
-  nn::DepthNetCache<T>& depth_cache(size_t f) { return frames_.at(f).cache; }
+  DepthCache& depth_cache(size_t f) { return frames_.at(f).cache; }
   nn::PoseNetCache<T>& pose_cache(size_t k, bool inverse) { return pairs_.at(2 * k + (inverse ? 1 : 0)).cache; }
 
  private:
@@ -193,9 +214,13 @@ class TrainStep {
     b();
   }
 
+  static const Tensor4<T>& output(const nn::DepthNetCache<T>& c) { return c.output(0); }
+  static const Tensor4<T>& output(const nn::DptCache<T>& c) { return c.out; }
+
   struct Frame {
     const Tensor4<T>* img = nullptr;
-    nn::DepthNetCache<T> cache;
+    const std::array<Tensor4<T>, 4>* features = nullptr;  // VitVoModel
+    DepthCache cache;
     Tensor4<T> depth, sigma, d_depth, d_sigma;  // [B,1,H,W]
   };
   struct Pair {

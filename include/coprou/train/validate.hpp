@@ -87,8 +87,40 @@ inline std::vector<Eigen::Matrix4d> constant_velocity_motions(int frames, double
   return m;
 }
 
+namespace validate_detail {
+
+/// D and Σ [F,1,H,W] of F frames (`frames` normalised for the CNN, `imgs` the same frames as RGB).
 template <typename T>
-ValidationResult validate_sequence(VoModel<T>& model, KittiDataset& data, int seq, const ValidationOptions& o) {
+struct DepthScratch {
+  nn::DepthNetCache<T> dc;
+  Tensor4<T> x, out;
+  nn::VitDepthNetCache<T> vc;
+};
+template <typename T>
+void depth_maps(VoModel<T>& m, const Tensor4<T>& frames, const std::vector<Image8>&, Tensor4<T>& depth,
+                Tensor4<T>& sigma, DepthScratch<T>& s) {
+  m.depth.forward(frames, s.dc);
+  nn::split_depth_sigma_forward(s.dc.output(0), depth, sigma);
+}
+/// The ViT DepthNet one frame at a time (B = 1, as the training features are computed).
+template <typename T>
+void depth_maps(VitVoModel<T>& m, const Tensor4<T>& frames, const std::vector<Image8>& imgs, Tensor4<T>& depth,
+                Tensor4<T>& sigma, DepthScratch<T>& s) {
+  const Index F = frames.dimension(0), H = frames.dimension(2), W = frames.dimension(3);
+  ensure_shape(s.out, {F, 2, H, W});
+  for (Index f = 0; f < F; ++f) {
+    m.backbone_features(imgs[size_t(f)], s.x, s.vc.vit);
+    m.depth.depth_head.forward(s.vc.vit.feat, H, W, s.vc.head);
+    std::copy(s.vc.head.out.data(), s.vc.head.out.data() + 2 * H * W, s.out.data() + f * 2 * H * W);
+  }
+  nn::split_depth_sigma_forward(s.out, depth, sigma);
+}
+
+}  // namespace validate_detail
+
+/// Model: VoModel or VitVoModel.
+template <typename T, template <typename> class Model>
+ValidationResult validate_sequence(Model<T>& model, KittiDataset& data, int seq, const ValidationOptions& o) {
   ValidationResult r;
   r.sequence = data.sequence_names().at(static_cast<size_t>(seq));
   int N = data.frame_count(seq, o.camera);
@@ -96,7 +128,7 @@ ValidationResult validate_sequence(VoModel<T>& model, KittiDataset& data, int se
   check(N >= 2, "validation: sequence ", r.sequence, " has fewer than 2 frames");
   r.frames = N;
   const Index H = data.options().height, W = data.options().width, HW = H * W;
-  const bool train_mode = model.depth.encoder.bn1.training;
+  const bool train_mode = model.training();
   model.set_training(false);
   const std::array<T, 256> lut = normalization_lut<T>();
   const Mat3<double> K = data.intrinsics(seq, o.camera);
@@ -106,7 +138,7 @@ ValidationResult validate_sequence(VoModel<T>& model, KittiDataset& data, int se
   Tensor2<T> pf;
   Tensor3<T> Kb;
   nn::PoseNetCache<T> pc;
-  nn::DepthNetCache<T> dc;
+  validate_detail::DepthScratch<T> ds;
   Tensor4<T> depth, sigma;
   PairwiseTerm<T> term;
   std::vector<float> dyn_sigma_eff, dyn_sigma_t;
@@ -143,8 +175,7 @@ ValidationResult validate_sequence(VoModel<T>& model, KittiDataset& data, int se
     }
     if (!want_maps) continue;
     // depth and Σ of frames c0 … c0+B; σ_eff of (t ← t+1) for t = c0 … c0+B−1
-    model.depth.forward(frames, dc);
-    nn::split_depth_sigma_forward(dc.output(0), depth, sigma);
+    validate_detail::depth_maps(model, frames, imgs, depth, sigma, ds);
     Kb.resize(B, 3, 3);
     for (int i = 0; i < B; ++i)
       for (int a = 0; a < 3; ++a)
