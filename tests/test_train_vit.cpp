@@ -83,7 +83,7 @@ std::string write_config(const std::string& name, const std::string& extra_model
                              R"(", "train_sequences": ["00"], "width": 84, "height": 28},
   "batch_size": 2, "steps": 6, "checkpoint_every": 3, "validate_every": 0, "seed": 5, "threads": 1,
   "augment": )" + augment + R"(,
-  "model": {"pose_width": 0.125, "depth_arch": "vits-dpt", "depth_weights": ")" +
+  "model": {"pose_width": 0.125, "depth_arch": "vits-dpt", "net_width": 84, "net_height": 28, "depth_weights": ")" +
                              backbone_file() + "\"" + extra_model + "}" + extra + "}";
   return path;
 }
@@ -214,24 +214,21 @@ TEST_CASE("train vits-dpt: the loss decreases over a short run", "[train][vit]")
 }
 
 TEST_CASE("train vits-dpt: bad ViT settings fail with one line naming the key and write nothing", "[train][vit][config]") {
-  struct Case {
-    std::string model, augment, key;
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {"model.net_width=80", "model.net_width' must be a multiple of 14"},
+      {"model.feature_cache=gpu", "model.feature_cache' must be memory or off"},
+      {"model.depth_arch=vit", "model.depth_arch' must be resnet or vits-dpt"},
+      {"augment.scale_crop=0.1", "augment.scale_crop' must be 0 with model.depth_arch vits-dpt"},
   };
-  const std::vector<Case> cases = {
-      {R"(, "net_width": 80, "net_height": 28)", "", "model.net_width' must be a multiple of 14"},
-      {R"(, "feature_cache": "gpu")", "", "model.feature_cache' must be memory or off"},
-      {"", R"({"scale_crop": 0.1})", "augment.scale_crop' must be 0 with model.depth_arch vits-dpt"},
-  };
+  const std::string cfg = write_config("bad");
   int i = 0;
   for (const auto& c : cases) {
-    const std::string cfg = c.augment.empty() ? write_config("bad" + std::to_string(i), c.model)
-                                            : write_config("bad" + std::to_string(i), c.model, "", c.augment);
     const std::string out = base() + "/bad_run" + std::to_string(i++);
-    const cli_test::Run r = coprou_cmd("train --config '" + cfg + "' --out '" + out + "' --quiet");
-    INFO(c.key << "\n" << r.err);
+    const cli_test::Run r = coprou_cmd("train --config '" + cfg + "' --out '" + out + "' --quiet --set " + c.first);
+    INFO(c.first << "\n" << r.err);
     CHECK(r.status != 0);
     CHECK(cli_test::count_lines(r.err) == 1);
-    CHECK(r.err.find(c.key) != std::string::npos);
+    CHECK(r.err.find(c.second) != std::string::npos);
     CHECK_FALSE(fs::exists(out));
   }
   // no backbone file named, and a file that is not a ViT backbone

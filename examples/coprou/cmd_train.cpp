@@ -198,8 +198,7 @@ int run_train(const std::vector<std::string>& argv_in) {
   r.data = &data, r.val_data = val_data.get(), r.aug = aug, r.augment = augment, r.total_steps = total_steps;
   // The model, from the seed (the ViT backbone from its file); the run directory is not touched yet.
   if (cfg.vit()) {
-    const auto ns = cfg.net_width > 0 ? std::make_pair(cfg.net_width, cfg.net_height)
-                                      : vit_net_size(cfg.width, cfg.height, std::min(cfg.width, cfg.height));
+    const auto ns = cfg.net_size();
     train::VitVoModel<T> model(cfg.pose_width, ns.first, ns.second);
     train::init_weights(model, cfg.seed);
     const std::string loaded = load_vit_weights(model, cfg.depth_weights);

@@ -13,24 +13,27 @@
 //    "augment": {"flip": true, "scale_crop": 0.15, "keep_original_intrinsics": false},
 //    "loss": {"scales": 1, …any LossConfig option…},
 //    "model": {"depth_width": 1.0, "pose_width": 1.0, "depth_arch": "resnet", "depth_weights": "",
-//              "net_width": 0, "net_height": 0, "feature_cache": "memory",
+//              "net_short_side": 256, "net_width": 0, "net_height": 0, "feature_cache": "memory",
 //              "feature_cache_mib": 2048, "feature_cache_disk_mib": 0}}
 // model.depth_arch "vits-dpt" trains the paper's DepthNet: the frozen ViT-S/14 from
 // model.depth_weights (`pretrained.*`; `depth_head.*` too if the head should start from it),
-// input net_width×net_height (0: the released rounding to multiples of 14 with S = min(width,
-// height)), the DPT head trained, the backbone's features cached (train/vit_features.hpp).
+// input net_width×net_height (0: the released resize of the training size, multiples of 14 with
+// the short side at least net_short_side = S; 416×128 → 826×266 with the released S = 256), the
+// DPT head trained, the backbone's features cached (train/vit_features.hpp).
 #pragma once
 
 #include <cmath>
 #include <cstdint>
 #include <set>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <nlohmann/json.hpp>
 
 #include "coprou/core/error.hpp"
 #include "coprou/io/file.hpp"
+#include "coprou/io/image_prep_vit.hpp"
 #include "coprou/loss/config.hpp"
 
 namespace coprou {
@@ -66,7 +69,12 @@ struct TrainConfig {
   double depth_width = 1.0, pose_width = 1.0;
   std::string depth_arch = "resnet";  ///< resnet | vits-dpt
   std::string depth_weights;          ///< vits-dpt: the backbone's weights (safetensors)
+  int net_short_side = 256;           ///< vits-dpt: S of the released resize (io/image_prep_vit.hpp)
   int net_width = 0, net_height = 0;  ///< vits-dpt: the backbone's input size; 0 = the released rule
+  /// The backbone's input size [W, H].
+  std::pair<int, int> net_size() const {
+    return net_width > 0 ? std::make_pair(net_width, net_height) : vit_net_size(width, height, net_short_side);
+  }
   std::string feature_cache = "memory";  ///< vits-dpt: memory | off
   int64_t feature_cache_mib = 2048, feature_cache_disk_mib = 0;
   bool vit() const { return depth_arch == "vits-dpt"; }
@@ -259,6 +267,7 @@ inline TrainConfig config_from_json(const nlohmann::ordered_json& j, const std::
     if (c.vit() && c.depth_weights.empty())
       m.bad("depth_weights", "is required with depth_arch vits-dpt (the ViT-S/14 backbone's weights, safetensors "
                              "with the released names pretrained.*; tools/convert_checkpoint.py converts a .pth)");
+    m.integer("net_short_side", c.net_short_side, 14, 4096);
     m.integer("net_width", c.net_width, 0, 4096);
     m.integer("net_height", c.net_height, 0, 4096);
     if (c.net_width % 14) m.bad("net_width", "must be a multiple of 14 (or 0)");
@@ -346,7 +355,8 @@ inline nlohmann::ordered_json config_to_json(const TrainConfig& c) {
   j["loss"] = c.loss_overrides;
   j["model"] = {{"depth_width", c.depth_width},     {"pose_width", c.pose_width},
                 {"depth_arch", c.depth_arch},       {"depth_weights", c.depth_weights},
-                {"net_width", c.net_width},         {"net_height", c.net_height},
+                {"net_short_side", c.net_short_side}, {"net_width", c.net_width},
+                {"net_height", c.net_height},
                 {"feature_cache", c.feature_cache}, {"feature_cache_mib", c.feature_cache_mib},
                 {"feature_cache_disk_mib", c.feature_cache_disk_mib}};
   return j;
