@@ -4,6 +4,7 @@
 // final weights run in `coprou depth --arch vits-dpt`, and the configuration's ViT keys are
 // checked. The backbone's weights are seeded random numbers of the released shapes (no
 // pretrained weights are reachable here); what is tested is the training machinery, not DINOv2.
+// One thread: the cache is what is compared (test_train_loop shows 1 and 2 threads agree).
 #include <catch2/catch.hpp>
 
 #include <filesystem>
@@ -19,6 +20,7 @@
 #include "coprou/nn/depthnet_vit.hpp"
 #include "coprou/nn/weights.hpp"
 #include "coprou/train/checkpoint.hpp"
+#include "coprou/train/config.hpp"
 
 using namespace coprou;
 namespace fs = std::filesystem;
@@ -247,4 +249,21 @@ TEST_CASE("train vits-dpt: bad ViT settings fail with one line naming the key an
   CHECK(cli_test::count_lines(r.err) == 1);
   CHECK(r.err.find("posenet.safetensors: tensor 'pretrained.") != std::string::npos);
   CHECK_FALSE(fs::exists(base() + "/bad_wrong"));
+}
+
+TEST_CASE("every example configuration is valid, and kitti-vits-dpt is the released ViT setting", "[train][vit][config]") {
+  int n = 0;
+  for (const auto& e : fs::directory_iterator(std::string(COPROU_SOURCE_DIR) + "/examples/configs")) {
+    if (e.path().extension() != ".json") continue;
+    INFO(e.path().string());
+    CHECK_NOTHROW(train::read_config(e.path().string()));
+    ++n;
+  }
+  CHECK(n >= 5);
+  const train::TrainConfig c = train::read_config(std::string(COPROU_SOURCE_DIR) + "/examples/configs/kitti-vits-dpt.json");
+  CHECK(c.vit());
+  CHECK(c.net_size() == std::make_pair(826, 266));  // 832×256 with S = 256 (parity README §3.1)
+  CHECK(c.batch_size == 12);
+  CHECK(c.lr == 5e-4);
+  CHECK(c.scale_crop == 0);
 }
