@@ -181,6 +181,27 @@ TEST_CASE("train vits-dpt: the feature cache in memory, on disk and off gives th
   INFO(r.err);
   CHECK(r.status == 0);
   CHECK(fs::exists(depth_out + "/depth.npy"));
+  // a folder: one output set per image, the same bytes as one image at a time
+  const std::string imgs = base() + "/depth_imgs", many = base() + "/depth_many";
+  fs::create_directories(imgs);
+  for (const char* f : {"000005.png", "000006.png", "000007.png"})
+    fs::copy_file(dataset() + "/sequences/00/image_2/" + f, imgs + "/" + f);
+  const std::string common = "depth --weights '" + mem + "/final/depthnet.safetensors' --arch vits-dpt --net-size 84x28 --out-size 84x28 ";
+  const cli_test::Run folder = coprou_cmd(common + "--image '" + imgs + "' --out '" + many + "'");
+  INFO(folder.err);
+  CHECK(folder.status == 0);
+  CHECK(folder.err.find("depth: 3/3 000007.png") != std::string::npos);
+  CHECK((cli_test::slurp(many + "/000005/depth.npy") == cli_test::slurp(depth_out + "/depth.npy")));
+  CHECK((cli_test::slurp(many + "/000005/sigma.npy") == cli_test::slurp(depth_out + "/sigma.npy")));
+  CHECK(fs::exists(many + "/000007/sigma.png"));
+  // a bad image in the folder: one line naming it, nothing written
+  std::ofstream(imgs + "/000006b.png") << "not a png";
+  const std::string none = base() + "/depth_none";
+  const cli_test::Run bad = coprou_cmd(common + "--image '" + imgs + "' --out '" + none + "'");
+  CHECK(bad.status != 0);
+  CHECK(cli_test::count_lines(bad.err) == 1);
+  CHECK(bad.err.find("000006b.png") != std::string::npos);
+  CHECK_FALSE(fs::exists(none));
 }
 
 TEST_CASE("train vits-dpt: a stopped and resumed run equals an uninterrupted one", "[train][vit][resume]") {
