@@ -81,7 +81,10 @@ TEST_CASE("train: all-black, all-white and static-camera data neither crash nor 
       while (std::getline(log, line)) {
         const auto j = nlohmann::json::parse(line);
         if (j.contains("skipped")) ++skipped;
-        else if (j.contains("loss")) ++updated, CHECK(std::isfinite(j["loss"]["total"].get<double>()));
+        else if (j.contains("loss")) {
+          ++updated;
+          CHECK(std::isfinite(j["loss"]["total"].get<double>()));
+        }
       }
       CHECK(updated + skipped == 4);
     }
