@@ -43,6 +43,9 @@ const char* kUsage =
     "  --gt-times FILE         timestamps (KITTI times.txt) of a KITTI --gt paired with a TUM --pred\n"
     "  --pred-times FILE       timestamps of a KITTI --pred paired with a TUM --gt\n"
     "  --max-dt SECONDS        timestamp association tolerance for TUM files (default 0.01)\n"
+    "  --interval S            the predictions are of every S-th frame (coprou vo --interval S): the\n"
+    "                          ground truth (and --gt-times) is subsampled to frames 0, S, 2S, ...\n"
+    "                          before scoring, as the released evaluator does (default 1)\n"
     "\n"
     "A sequence in which no segment fits (shorter than 100 m of GT path, or a prediction that stops\n"
     "early) gets t_err = r_err = 0 as in the reference tool, a warning on stderr and\n"
@@ -71,13 +74,16 @@ std::vector<Job> jobs_from_dirs(const std::string& gt_dir, const std::string& pr
 
 int run_eval(const std::vector<std::string>& argv) {
   const cli::Args args("eval", argv,
-                       {"gt", "pred", "gt-dir", "pred-dir", "align", "plot", "gt-times", "pred-times", "max-dt"},
+                       {"gt", "pred", "gt-dir", "pred-dir", "align", "plot", "gt-times", "pred-times", "max-dt", "interval"},
                        {"json"});
   eval::EvalOptions opt;
   opt.align = eval::parse_alignment(args.get("align", "7dof"));
   eval::PairingOptions pairing;
   pairing.max_dt = args.get_double("max-dt", 0.01);
   if (!(pairing.max_dt >= 0)) fail("eval: --max-dt must be a non-negative number of seconds");
+  const long long interval_arg = args.get_int("interval", 1);
+  if (interval_arg < 1 || interval_arg > 1000) fail("eval: --interval must be between 1 and 1000 (got ", interval_arg, ")");
+  const int interval = static_cast<int>(interval_arg);
 
   std::vector<Job> jobs;
   bool multi = false;
@@ -102,13 +108,13 @@ int run_eval(const std::vector<std::string>& argv) {
   }
   if (multi && (args.has("gt-times") || args.has("pred-times")))
     fail("eval: --gt-times/--pred-times apply to a single --gt/--pred pair only");
-  if (args.has("gt-times")) pairing.gt_times = read_timestamps(args.require("gt-times"));
+  if (args.has("gt-times")) pairing.gt_times = subsample_values(read_timestamps(args.require("gt-times")), interval);
   if (args.has("pred-times")) pairing.pred_times = read_timestamps(args.require("pred-times"));
 
   std::vector<std::string> names;
   std::vector<eval::EvalResult> results;
   for (const auto& job : jobs) {
-    const PoseFile gt = read_pose_file(job.gt);
+    const PoseFile gt = subsample_poses(read_pose_file(job.gt), interval);
     const PoseFile pred = read_pose_file(job.pred);
     results.push_back(eval::evaluate(eval::pair_trajectories(gt, pred, pairing), opt));
     names.push_back(job.name);

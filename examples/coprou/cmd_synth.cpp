@@ -9,6 +9,7 @@
 #include "cli.hpp"
 #include "coprou/synth/dataset.hpp"
 #include "coprou/synth/diagnostic.hpp"
+#include "coprou/synth/nuscenes_fixture.hpp"
 
 namespace {
 
@@ -33,6 +34,10 @@ const char* kUsage =
     "  --texture-scale S      size of texture features relative to the default, 0.05..20 (default 1)\n"
     "  --lighting             a slow global exposure change (breaks brightness constancy)\n"
     "  --stereo               also render image_3, 0.54 m to the right\n"
+    "  --layout L             kitti (default) or nuscenes: the scenes as a nuScenes dataset (tables\n"
+    "                         under DIR/v1.0-trainval/, JPEGs, 12 Hz, key frames every 6th frame,\n"
+    "                         the last scene at night) to test coprou nuscenes-import; defaults there:\n"
+    "                         --sequences 4 --frames 20 --width 160 --height 90 --moving-objects 2\n"
     "\n"
     "learnability diagnostic (writes nothing; prints one JSON object):\n"
     "  --basin                with ground-truth depth fixed, optimise the pose of frame pairs\n"
@@ -83,30 +88,60 @@ int run_basin(const coprou::cli::Args& args, const coprou::synth::SynthOptions& 
   return 0;
 }
 
+// range checks happen on the 64-bit values, so that huge numbers are reported, not wrapped
+int bounded_int(const coprou::cli::Args& args, const char* key, long long fallback) {
+  const long long v = args.get_int(key, fallback);
+  if (v < -1000000000LL || v > 1000000000LL) coprou::fail("synth: --", key, " is out of range (got ", v, ")");
+  return static_cast<int>(v);
+}
+
+uint64_t seed_of(const coprou::cli::Args& args) {
+  const long long seed = args.get_int("seed", 0);
+  if (seed < 0) coprou::fail("synth: --seed must be a non-negative integer (got ", seed, ")");
+  return static_cast<uint64_t>(seed);
+}
+
+int run_nuscenes_layout(const coprou::cli::Args& args) {
+  using namespace coprou;
+  for (const char* key : {"highway", "lighting", "stereo", "basin", "auto-mask", "speed", "texture-scale", "pairs",
+                          "iterations", "preset", "levels"})
+    if (args.has(key)) fail("synth: --", key, " does not apply to --layout nuscenes");
+  synth::NuscenesFixtureOptions o;
+  o.out = args.require("out");
+  auto bounded = [&](const char* key, int fallback) { return bounded_int(args, key, fallback); };
+  o.scenes = bounded("sequences", o.scenes);
+  o.frames = bounded("frames", o.frames);
+  o.width = bounded("width", o.width);
+  o.height = bounded("height", o.height);
+  o.moving_objects = bounded("moving-objects", o.moving_objects);
+  o.seed = seed_of(args);
+  const auto scenes = synth::write_nuscenes_fixture(o);
+  for (const auto& s : scenes)
+    std::fprintf(stderr, "synth: nuScenes scene %s%s: %d frames (%d up to the last key frame)\n", s.name.c_str(),
+                 s.night ? " (night)" : "", o.frames, s.imported_frames);
+  return 0;
+}
+
 int run_synth(const std::vector<std::string>& argv) {
   using namespace coprou;
   cli::Args args("synth", argv,
                  {"out", "sequences", "frames", "width", "height", "seed", "moving-objects", "speed", "texture-scale", "pairs",
-                  "iterations", "preset", "levels"},
+                  "iterations", "preset", "levels", "layout"},
                  {"highway", "lighting", "stereo", "basin", "auto-mask"});
+  const std::string layout = args.get("layout", "kitti");
+  if (layout == "nuscenes") return run_nuscenes_layout(args);
+  if (layout != "kitti") fail("synth: --layout must be kitti or nuscenes, got '", layout, "'");
   synth::SynthOptions o;
   const bool basin = args.flag("basin");
   o.out = basin ? args.get("out", "-") : args.require("out");
-  // range checks happen on the 64-bit values, so that huge numbers are reported, not wrapped
-  auto bounded = [&](const char* key, long long fallback) {
-    const long long v = args.get_int(key, fallback);
-    if (v < -1000000000LL || v > 1000000000LL) fail("synth: --", key, " is out of range (got ", v, ")");
-    return static_cast<int>(v);
-  };
+  auto bounded = [&](const char* key, long long fallback) { return bounded_int(args, key, fallback); };
   o.sequences = bounded("sequences", o.sequences);
   o.frames = bounded("frames", o.frames);
   o.width = bounded("width", o.width);
   o.height = bounded("height", o.height);
   o.highway = args.flag("highway");
   o.moving_objects = bounded("moving-objects", o.highway ? 15 : o.moving_objects);
-  const long long seed = args.get_int("seed", 0);
-  if (seed < 0) fail("synth: --seed must be a non-negative integer (got ", seed, ")");
-  o.seed = static_cast<uint64_t>(seed);
+  o.seed = seed_of(args);
   o.lighting_change = args.flag("lighting");
   o.stereo = args.flag("stereo");
   if (o.highway) {

@@ -17,7 +17,7 @@ namespace {
 
 const char* kHelp =
     "usage: coprou vo --weights FILE.safetensors --sequence SEQ_DIR --out POSES.txt\n"
-    "                 [--width W --height H] [--format kitti|tum]\n\n"
+    "                 [--width W --height H] [--format kitti|tum] [--interval S]\n\n"
     "Runs the PoseNet (evaluation mode) on each consecutive pair of SEQ_DIR/image_2/*.png (name\n"
     "order), chains G_t+1 = G_t * inverse(T_t) from G_0 = I and writes the camera-to-world\n"
     "trajectory.\n"
@@ -25,7 +25,9 @@ const char* kHelp =
     "  --width/--height  network input size (both or neither; default: the first image's size);\n"
     "              images of another size are resized (bilinear)\n"
     "  --format    kitti (12 numbers a line, %.8e; default) or tum (timestamps from\n"
-    "              SEQ_DIR/times.txt, else 0.1 s per frame)\n";
+    "              SEQ_DIR/times.txt, else 0.1 s per frame)\n"
+    "  --interval  S: use every S-th frame (0, S, 2S, ...; default 1), the paper's inference\n"
+    "              interval; score it with coprou eval --interval S\n";
 
 namespace fs = std::filesystem;
 
@@ -45,13 +47,19 @@ std::vector<std::string> list_pngs(const std::string& dir) {
 
 int run_vo(const std::vector<std::string>& argv) {
   using namespace coprou;
-  cli::Args args("vo", argv, {"weights", "sequence", "out", "width", "height", "format"}, {});
+  cli::Args args("vo", argv, {"weights", "sequence", "out", "width", "height", "format", "interval"}, {});
   const std::string weights = args.require("weights"), seq = args.require("sequence"),
                     out = args.require("out"), format = args.get("format", "kitti");
   if (format != "kitti" && format != "tum") fail("vo: --format must be kitti or tum, got '", format, "'");
   if (args.has("width") != args.has("height")) fail("vo: give both --width and --height, or neither");
-  const std::vector<std::string> frames = list_pngs(seq + "/image_2");
-  if (frames.size() < 2) fail(seq, "/image_2: needs at least two PNG frames, found ", frames.size());
+  const long long interval = args.get_int("interval", 1);
+  if (interval < 1 || interval > 1000) fail("vo: --interval must be between 1 and 1000 (got ", interval, ")");
+  const std::vector<std::string> all_frames = list_pngs(seq + "/image_2");
+  std::vector<std::string> frames;  // every interval-th frame
+  for (size_t i = 0; i < all_frames.size(); i += static_cast<size_t>(interval)) frames.push_back(all_frames[i]);
+  if (frames.size() < 2)
+    fail(seq, "/image_2: needs at least two PNG frames at --interval ", interval, ", found ", frames.size(), " of ",
+         all_frames.size());
 
   const SafeTensorsFile file = read_safetensors(weights);
   nn::PoseNet<float> net(nn::infer_resnet_width(file));  // any width multiplier (coprou train's)
@@ -93,12 +101,12 @@ int run_vo(const std::vector<std::string>& argv) {
     std::vector<double> times;
     std::error_code ec;
     if (fs::is_regular_file(seq + "/times.txt", ec)) {
-      times = read_timestamps(seq + "/times.txt");
-      if (times.size() < frames.size())
-        fail(seq, "/times.txt: ", times.size(), " timestamps for ", frames.size(), " frames");
-      times.resize(frames.size());
+      const std::vector<double> all_times = read_timestamps(seq + "/times.txt");
+      if (all_times.size() < all_frames.size())
+        fail(seq, "/times.txt: ", all_times.size(), " timestamps for ", all_frames.size(), " frames");
+      for (size_t i = 0; i < frames.size(); ++i) times.push_back(all_times[i * static_cast<size_t>(interval)]);
     } else {
-      for (size_t i = 0; i < frames.size(); ++i) times.push_back(0.1 * static_cast<double>(i));
+      for (size_t i = 0; i < frames.size(); ++i) times.push_back(0.1 * static_cast<double>(i * static_cast<size_t>(interval)));
     }
     write_tum_poses(out, chain.top_rows(), times);
   }

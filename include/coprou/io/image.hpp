@@ -100,4 +100,16 @@ inline void write_png(const std::string& path, const Image8& img) {
   write_file_atomic(path, out.data(), out.size());
 }
 
+/// Writes an 8-bit JPEG (1 or 3 channels, quality 1..100) atomically.
+inline void write_jpeg(const std::string& path, const Image8& img, int quality = 90) {
+  check(img.width > 0 && img.height > 0 && (img.channels == 1 || img.channels == 3), path,
+        ": cannot write an empty image or one with ", img.channels, " channels as JPEG");
+  check(quality >= 1 && quality <= 100, path, ": JPEG quality must be between 1 and 100 (got ", quality, ")");
+  std::vector<char> out;
+  if (!stbi_write_jpg_to_func(detail::append_to_vector, &out, img.width, img.height, img.channels, img.pixels.data(),
+                              quality))
+    fail(path, ": JPEG encoding failed");
+  write_file_atomic(path, out.data(), out.size());
+}
+
 }  // namespace coprou

@@ -194,6 +194,34 @@ inline PoseFile read_pose_file(const std::string& path, PoseFormat format = Pose
   return lines.front().tokens.size() == 8 ? detail::tum_from_lines(path, lines) : detail::kitti_from_lines(path, lines);
 }
 
+/// The poses of frames 0, step, 2·step, … renumbered 0, 1, 2, …: the ground truth of a trajectory
+/// estimated on every step-th frame (the released evaluator's subsampling). A KITTI file with
+/// frame indices keeps the frames whose index is a multiple of step; other files every step-th pose.
+inline PoseFile subsample_poses(const PoseFile& f, int step) {
+  check(step >= 1, f.path, ": frame interval must be at least 1, got ", step);
+  PoseFile out = f;
+  out.poses.clear();
+  out.frames.clear();
+  out.timestamps.clear();
+  out.lines.clear();
+  for (size_t i = 0; i < f.size(); ++i) {
+    const long long frame = f.indexed ? f.frames[i] : static_cast<long long>(i);
+    if (frame % step != 0) continue;
+    out.poses.push_back(f.poses[i]);
+    out.frames.push_back(f.format == PoseFormat::tum ? static_cast<long long>(out.poses.size() - 1) : frame / step);
+    if (!f.timestamps.empty()) out.timestamps.push_back(f.timestamps[i]);
+    out.lines.push_back(f.lines[i]);
+  }
+  return out;
+}
+
+/// Every step-th value (0, step, 2·step, …).
+inline std::vector<double> subsample_values(const std::vector<double>& v, int step) {
+  std::vector<double> out;
+  for (size_t i = 0; i < v.size(); i += static_cast<size_t>(step)) out.push_back(v[i]);
+  return out;
+}
+
 /// One number per line (KITTI `times.txt`), e.g. the timestamps of a KITTI ground truth.
 inline std::vector<double> read_timestamps(const std::string& path) {
   std::vector<double> t;
