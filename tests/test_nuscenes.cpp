@@ -21,6 +21,7 @@
 #include "coprou/io/nuscenes_splits.hpp"
 #include "coprou/io/pose_file.hpp"
 #include "coprou/synth/nuscenes_fixture.hpp"
+#include "coprou/train/config.hpp"
 #include "skip.hpp"
 
 namespace fs = std::filesystem;
@@ -255,6 +256,8 @@ TEST_CASE("nuscenes-import: malformed tables fail with one line naming the file 
              Contains("sample_data.json: token '" + tok(4) + "': key 'timestamp' is missing"));
   CHECK_THAT(run_with(edit_data([&](nlohmann::json& d) { d[cam[5]]["ego_pose_token"] = "f00d"; })),
              Contains("sample_data.json: token '" + tok(5) + "': ego_pose_token 'f00d' is not in ego_pose.json"));
+  CHECK_THAT(run_with(edit_data([&](nlohmann::json& d) { d[cam[0]]["calibrated_sensor_token"] = "c0ffee"; })),
+             Contains("sample_data.json: token '" + tok(0) + "': calibrated_sensor_token 'c0ffee' is not in calibrated_sensor.json"));
   CHECK_THAT(run_with(edit_data([&](nlohmann::json& d) { d[cam[7]]["next"] = "beef"; })),
              Contains("sample_data.json: token '" + tok(7) + "': next 'beef' is not in sample_data.json"));
   CHECK_THAT(run_with(edit_data([&](nlohmann::json& d) { d[cam[3]]["next"] = tok(1); })),
@@ -328,6 +331,14 @@ TEST_CASE("coprou eval --interval scores against every S-th ground-truth frame",
   CHECK(m["sequences"]["01"]["frames"] == 15);
   CHECK(m["mean"]["sequences"] == 2);
   CHECK(m["mean"]["ate"].get<double>() < 1e-6);
+  // named by scene with the scenes.json of an import
+  write_file_atomic(dir + "/scenes.json", std::string(R"({"sequences": {"00": {"scene": "scene-0003"}, "01": {"scene": "scene-0012"}}})"));
+  const auto named = cli_test::run("eval --gt-dir '" + dir + "/gt_dir' --pred-dir '" + dir + "/pred_dir' --interval 2 --scenes '" +
+                                       dir + "/scenes.json'",
+                                   dir);
+  REQUIRE(named.status == 0);
+  CHECK(named.out.find("\nscene-0012 ") != std::string::npos);
+  CHECK(named.out.find("\nmean ") != std::string::npos);
 }
 
 TEST_CASE("coprou vo --interval runs on every S-th frame", "[nuscenes][vo][cli]") {
@@ -354,4 +365,29 @@ TEST_CASE("coprou vo --interval runs on every S-th frame", "[nuscenes][vo][cli]"
   const auto bad = cli_test::run(w + "--sequence '" + kDir + "/sequence' --interval 10 --out '" + dir + "/d.txt'", dir);
   CHECK(bad.status == 1);
   CHECK(bad.err.find("needs at least two PNG frames at --interval 10") != std::string::npos);
+}
+
+TEST_CASE("examples/configs/nuscenes-paper.json holds the paper's nuScenes settings", "[nuscenes][config]") {
+  const train::TrainConfig c = train::read_config(std::string(COPROU_SOURCE_DIR) + "/examples/configs/nuscenes-paper.json");
+  CHECK(c.width == 416);
+  CHECK(c.height == 256);
+  CHECK(c.batch_size == 36);
+  CHECK(c.epochs == 20);
+  CHECK(c.lr == 5e-4);
+  CHECK(c.frame_interval == 1);
+  REQUIRE(c.train_sequences.size() == 616);  // train without its night scenes
+  REQUIRE(c.val_sequences.size() == 70);     // paper-val
+  CHECK(c.train_sequences.back() == "615");
+  CHECK(c.val_sequences.front() == "616");
+}
+
+TEST_CASE("coprou synth --layout: nuscenes refuses the options of the KITTI renderer", "[nuscenes][cli][errors]") {
+  const std::string dir = cli_test::scratch("test_nuscenes", "layout");
+  const auto stereo = cli_test::run("synth --layout nuscenes --stereo --out '" + dir + "/x'", dir);
+  CHECK(stereo.err == "coprou: error: synth: --stereo does not apply to --layout nuscenes\n");
+  const auto frames = cli_test::run("synth --layout nuscenes --frames 6 --out '" + dir + "/x'", dir);
+  CHECK(frames.err == "coprou: error: synth: --frames must be between 7 and 10000 with --layout nuscenes (got 6)\n");
+  const auto other = cli_test::run("synth --layout tum --out '" + dir + "/x'", dir);
+  CHECK(other.err == "coprou: error: synth: --layout must be kitti or nuscenes, got 'tum'\n");
+  CHECK(!fs::exists(dir + "/x"));
 }

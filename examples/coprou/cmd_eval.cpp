@@ -46,6 +46,8 @@ const char* kUsage =
     "  --interval S            the predictions are of every S-th frame (coprou vo --interval S): the\n"
     "                          ground truth (and --gt-times) is subsampled to frames 0, S, 2S, ...\n"
     "                          before scoring, as the released evaluator does (default 1)\n"
+    "  --scenes FILE           scenes.json of coprou nuscenes-import: sequences are named by their\n"
+    "                          scene (NN -> scene-XXXX) in the table and the JSON\n"
     "\n"
     "A sequence in which no segment fits (shorter than 100 m of GT path, or a prediction that stops\n"
     "early) gets t_err = r_err = 0 as in the reference tool, a warning on stderr and\n"
@@ -74,7 +76,7 @@ std::vector<Job> jobs_from_dirs(const std::string& gt_dir, const std::string& pr
 
 int run_eval(const std::vector<std::string>& argv) {
   const cli::Args args("eval", argv,
-                       {"gt", "pred", "gt-dir", "pred-dir", "align", "plot", "gt-times", "pred-times", "max-dt", "interval"},
+                       {"gt", "pred", "gt-dir", "pred-dir", "align", "plot", "gt-times", "pred-times", "max-dt", "interval", "scenes"},
                        {"json"});
   eval::EvalOptions opt;
   opt.align = eval::parse_alignment(args.get("align", "7dof"));
@@ -111,6 +113,18 @@ int run_eval(const std::vector<std::string>& argv) {
   if (args.has("gt-times")) pairing.gt_times = subsample_values(read_timestamps(args.require("gt-times")), interval);
   if (args.has("pred-times")) pairing.pred_times = read_timestamps(args.require("pred-times"));
 
+  if (args.has("scenes")) {  // NN → the scene name of a nuScenes import
+    const std::string path = args.require("scenes");
+    const nlohmann::json j = nlohmann::json::parse(read_file_text(path), nullptr, false);
+    if (j.is_discarded() || !j.contains("sequences") || !j["sequences"].is_object())
+      fail(path, ": not a scenes.json of coprou nuscenes-import (no \"sequences\" object)");
+    for (auto& job : jobs) {
+      auto it = j["sequences"].find(job.name);
+      if (it == j["sequences"].end() || !it->contains("scene") || !(*it)["scene"].is_string())
+        fail(path, ": no scene for sequence '", job.name, "'");
+      job.name = (*it)["scene"].get<std::string>();
+    }
+  }
   std::vector<std::string> names;
   std::vector<eval::EvalResult> results;
   for (const auto& job : jobs) {

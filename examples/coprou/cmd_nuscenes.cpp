@@ -56,7 +56,7 @@ int run_nuscenes_import(const std::vector<std::string>& argv) {
   const auto start = std::chrono::steady_clock::now();
   auto note = [](const std::string& s) { std::cerr << s << "\n"; };
   std::cerr << "nuscenes-import: reading the tables of " << o.dataroot << "/" << o.version << "\n";
-  const nuscenes::Tables tables = nuscenes::read_tables(o.dataroot, o.version);
+  const nuscenes::Tables tables = nuscenes::read_tables(o.dataroot, o.version, o.camera);
   const std::vector<nuscenes::Selected> selected = nuscenes::select_scenes(tables, o, note);
   if (list) {
     for (const auto& s : selected)

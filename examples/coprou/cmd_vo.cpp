@@ -58,8 +58,9 @@ int run_vo(const std::vector<std::string>& argv) {
   std::vector<std::string> frames;  // every interval-th frame
   for (size_t i = 0; i < all_frames.size(); i += static_cast<size_t>(interval)) frames.push_back(all_frames[i]);
   if (frames.size() < 2)
-    fail(seq, "/image_2: needs at least two PNG frames at --interval ", interval, ", found ", frames.size(), " of ",
-         all_frames.size());
+    fail(seq, "/image_2: needs at least two PNG frames",
+         interval > 1 ? " at --interval " + std::to_string(interval) + " (every " + std::to_string(interval) + "-th)" : "",
+         ", found ", frames.size(), interval > 1 ? " of " + std::to_string(all_frames.size()) : "");
 
   const SafeTensorsFile file = read_safetensors(weights);
   nn::PoseNet<float> net(nn::infer_resnet_width(file));  // any width multiplier (coprou train's)

@@ -19,6 +19,7 @@
 #include <algorithm>
 #include <cctype>
 #include <cmath>
+#include <functional>
 #include <map>
 #include <set>
 #include <string>
@@ -138,14 +139,23 @@ class Record {
   std::string token_;
 };
 
-inline nlohmann::json read_table_json(const std::string& file) {
+/// Which records of a table to keep (all when empty): the large tables (sample_data, ego_pose) are
+/// filtered while they are parsed, so only the camera's records are ever held in memory.
+using RecordFilter = std::function<bool(const nlohmann::json&)>;
+
+inline nlohmann::json read_table_json(const std::string& file, const RecordFilter& keep = {}) {
   std::string text;
   try {
     text = read_file_text(file);
   } catch (const Error&) {
     fail(file, ": missing table (cannot open for reading)");
   }
-  nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
+  nlohmann::json::parser_callback_t filter = nullptr;
+  if (keep)
+    filter = [&keep](int depth, nlohmann::json::parse_event_t event, nlohmann::json& parsed) {
+      return !(depth == 1 && event == nlohmann::json::parse_event_t::object_end) || keep(parsed);
+    };
+  nlohmann::json j = nlohmann::json::parse(text, filter, false);
   if (j.is_discarded()) fail(file, ": not valid JSON");
   if (!j.is_array()) fail(file, ": a nuScenes table must be a JSON array of records");
   return j;
@@ -154,11 +164,11 @@ inline nlohmann::json read_table_json(const std::string& file) {
 /// Reads one table into `out` (token → record), refusing a token that appears twice.
 template <typename Rec, typename Make>
 void read_table(const std::string& file, std::unordered_map<std::string, Rec>& out, Make&& make,
-                std::vector<std::string>* order = nullptr) {
-  const nlohmann::json j = read_table_json(file);
+                std::vector<std::string>* order = nullptr, const RecordFilter& keep = {}) {
+  const nlohmann::json j = read_table_json(file, keep);
   out.reserve(j.size());
   for (size_t i = 0; i < j.size(); ++i) {
-    const Record r(j[i], file, i);
+    const Record r(j[i], file, i);  // i counts the kept records
     Rec rec = make(r);
     rec.token = r.token();
     if (!out.emplace(r.token(), std::move(rec)).second) fail(file, ": token '", r.token(), "' appears twice");
@@ -200,7 +210,9 @@ struct Tables {
   }
 };
 
-inline Tables read_tables(const std::string& dataroot, const std::string& version) {
+/// Reads the tables; with `camera` non-empty only the sample_data of that channel and the ego
+/// poses those name are kept (and checked).
+inline Tables read_tables(const std::string& dataroot, const std::string& version, const std::string& camera = "") {
   Tables t;
   t.dataroot = dataroot;
   t.version = version;
@@ -227,12 +239,11 @@ inline Tables read_tables(const std::string& dataroot, const std::string& versio
     }
     return c;
   });
-  detail::read_table(t.file("ego_pose"), t.ego_poses, [](const Record& r) {
-    EgoPoseRecord e;
-    e.ego_to_world = r.rigid("translation", "rotation");
-    e.timestamp = r.integer("timestamp");
-    return e;
-  });
+  std::set<std::string> camera_calibrations;  // of `camera`
+  for (const auto& kv : t.calibrated_sensors) {
+    auto sensor = t.sensors.find(kv.second.sensor_token);
+    if (sensor != t.sensors.end() && sensor->second.channel == camera) camera_calibrations.insert(kv.first);
+  }
   detail::read_table(
       t.file("scene"), t.scenes,
       [](const Record& r) {
@@ -263,6 +274,23 @@ inline Tables read_tables(const std::string& dataroot, const std::string& versio
     d.prev = r.str("prev");
     d.next = r.str("next");
     return d;
+  }, nullptr, [&](const nlohmann::json& rec) {
+    // kept: the camera's records, and those whose calibrated_sensor_token is missing or dangling (to be reported)
+    auto it = rec.find("calibrated_sensor_token");
+    if (camera.empty() || it == rec.end() || !it->is_string()) return true;
+    const std::string& cs = it->get_ref<const std::string&>();
+    return camera_calibrations.count(cs) > 0 || t.calibrated_sensors.count(cs) == 0;
+  });
+  std::set<std::string> used_ego_poses;
+  for (const auto& kv : t.sample_data) used_ego_poses.insert(kv.second.ego_pose_token);
+  detail::read_table(t.file("ego_pose"), t.ego_poses, [](const Record& r) {
+    EgoPoseRecord e;
+    e.ego_to_world = r.rigid("translation", "rotation");
+    e.timestamp = r.integer("timestamp");
+    return e;
+  }, nullptr, [&](const nlohmann::json& rec) {
+    auto it = rec.find("token");
+    return camera.empty() || it == rec.end() || !it->is_string() || used_ego_poses.count(it->get<std::string>()) > 0;
   });
   for (const auto& kv : t.sample_data)
     if (kv.second.is_key_frame) t.key_frames_of_sample[kv.second.sample_token].push_back(kv.first);
