@@ -352,7 +352,7 @@ TEST_CASE("coprou vo --interval runs on every S-th frame", "[nuscenes][vo][cli]"
     std::snprintf(name, sizeof name, "/image_2/%06d.png", t);
     fs::copy_file(kDir + "/sequence" + name, dir + "/every3" + name);
   }
-  const std::string w = "vo --weights '" + kDir + "/posenet.safetensors' ";
+  const std::string w = "vo --width 64 --height 32 --weights '" + kDir + "/posenet.safetensors' ";  // small: fast
   REQUIRE(cli_test::run(w + "--sequence '" + kDir + "/sequence' --interval 3 --out '" + dir + "/a.txt'", dir).status == 0);
   REQUIRE(cli_test::run(w + "--sequence '" + dir + "/every3' --out '" + dir + "/b.txt'", dir).status == 0);
   CHECK(cli_test::count_lines(cli_test::slurp(dir + "/a.txt")) == 4);
