@@ -98,17 +98,7 @@ class Args {
 
 /// "a,b,c" → {a, b, c}; an empty item ("a,,b", a trailing comma, "") is an error naming `what`.
 inline std::vector<std::string> split_list(const std::string& s, const std::string& what) {
-  std::vector<std::string> out;
-  size_t start = 0;
-  while (true) {
-    const size_t comma = s.find(',', start);
-    const std::string item = s.substr(start, comma == std::string::npos ? std::string::npos : comma - start);
-    if (item.empty()) fail(what, ": empty name in the list '", s, "'");
-    out.push_back(item);
-    if (comma == std::string::npos) break;
-    start = comma + 1;
-  }
-  return out;
+  return split_items(s, ',', what);
 }
 
 struct CommandInfo {

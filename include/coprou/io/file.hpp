@@ -6,6 +6,7 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <iterator>
 #include <string>
@@ -78,6 +79,14 @@ inline void write_file_atomic(const std::string& path, const void* data, size_t 
 
 inline void write_file_atomic(const std::string& path, const std::string& text) {
   write_file_atomic(path, text.data(), text.size());
+}
+
+/// Creates `path` and its parents (nothing when it is already a folder).
+inline void make_directories(const std::string& path) {
+  std::error_code ec;
+  std::filesystem::create_directories(path, ec);
+  if (ec || !std::filesystem::is_directory(path))
+    fail(path, ": cannot create directory (", ec ? ec.message() : "not a directory", ")");
 }
 
 }  // namespace coprou

@@ -21,6 +21,7 @@
 
 #include "coprou/core/error.hpp"
 #include "coprou/core/parallel.hpp"
+#include "coprou/core/parse.hpp"
 #include "coprou/io/file.hpp"
 #include "coprou/io/image.hpp"
 #include "coprou/io/image_prep.hpp"
@@ -64,20 +65,6 @@ inline std::vector<std::string> read_name_file(const std::string& path) {
   }
   if (names.empty()) fail(path, ": no scene names (--split-file)");
   return names;
-}
-
-inline std::vector<std::string> split_on(const std::string& s, char sep, const std::string& what) {
-  std::vector<std::string> out;
-  size_t start = 0;
-  while (true) {
-    const size_t at = s.find(sep, start);
-    const std::string item = s.substr(start, at == std::string::npos ? std::string::npos : at - start);
-    if (item.empty()) fail(what, ": empty item in '", s, "'");
-    out.push_back(item);
-    if (at == std::string::npos) break;
-    start = at + 1;
-  }
-  return out;
 }
 
 inline std::string sequence_name(size_t index, size_t count) {
@@ -157,7 +144,7 @@ inline std::vector<Selected> select_scenes(const Tables& t, const ImportOptions&
     for (const std::string& tok : t.scene_order) wanted.push_back({t.scenes.at(tok).name, "all"});
   }
   if (!o.split.empty())
-    for (const std::string& item : split_on(o.split, '+', "nuscenes-import: --split")) {
+    for (const std::string& item : split_items(o.split, '+', "nuscenes-import: --split")) {
       if (item == "train" || item == "val" || item == "test") {
         add_list(official_split(item), item, true);
       } else if (item == "paper-val" || item == "paper-test") {
@@ -176,7 +163,7 @@ inline std::vector<Selected> select_scenes(const Tables& t, const ImportOptions&
                " of the official 150 absent); the paper's split has 135, its first 70 for paper-val");
         add_list(paper_split(day_val, item == "paper-test"), item, true);
       } else {
-        add_list(split_on(item, ',', "nuscenes-import: --split"), item, false);
+        add_list(split_items(item, ',', "nuscenes-import: --split"), item, false);
       }
     }
   if (!o.split_file.empty()) add_list(read_name_file(o.split_file), o.split_file, false);
@@ -241,18 +228,13 @@ inline nlohmann::ordered_json write_kitti_layout(const Tables& t, const std::vec
   if (fs::exists(o.out, ec)) fail(o.out, ": already exists; nuscenes-import writes a new folder (remove it or choose another --out)");
   const std::string tmp = o.out + ".coprou-tmp." + std::to_string(static_cast<long>(::getpid()));
   fs::remove_all(tmp, ec);
-  auto make_dir = [](const std::string& d) {
-    std::error_code e;
-    fs::create_directories(d, e);
-    if (e || !fs::is_directory(d)) fail(d, ": cannot create directory");
-  };
   const nlohmann::ordered_json meta = scenes_json(sel, o);
   try {
-    make_dir(tmp + "/poses");
+    make_directories(tmp + "/poses");
     for (size_t k = 0; k < sel.size(); ++k) {
       const SceneVideo& v = sel[k].video;
       const std::string dir = tmp + "/sequences/" + sel[k].sequence;
-      make_dir(dir + "/image_2");
+      make_directories(dir + "/image_2");
       Eigen::Matrix<double, 3, 4> P = Eigen::Matrix<double, 3, 4>::Zero();
       P.leftCols<3>() = scaled_intrinsics(v.intrinsic, v.width, v.height, o.width, o.height);
       write_file_atomic(dir + "/calib.txt",

@@ -77,11 +77,7 @@ inline SceneParams scene_params(const SynthOptions& o, int index) {
 
 namespace dataset_detail {
 
-inline void make_dir(const std::string& path) {
-  std::error_code ec;
-  std::filesystem::create_directories(path, ec);
-  if (ec || !std::filesystem::is_directory(path)) fail(path, ": cannot create directory (", ec ? ec.message() : "not a directory", ")");
-}
+inline void make_dir(const std::string& path) { make_directories(path); }
 
 inline std::string fmt(const char* format, double v) {
   char buf[64];
