@@ -391,3 +391,32 @@ TEST_CASE("coprou synth --layout: nuscenes refuses the options of the KITTI rend
   CHECK(other.err == "coprou: error: synth: --layout must be kitti or nuscenes, got 'tum'\n");
   CHECK(!fs::exists(dir + "/x"));
 }
+
+TEST_CASE("docs/datasets.md workflow on the fixture: import, train at frame interval 2, vo and eval at interval 2",
+          "[nuscenes][cli][train]") {
+  const std::string dir = cli_test::scratch("test_nuscenes", "workflow");
+  REQUIRE(cli_test::run("nuscenes-import --dataroot '" + fixture_root() + "' --split train+scene-0003 --width 64 --height 32 --out '" +
+                            dir + "/kitti'",
+                        dir)
+              .status == 0);
+  write_file_atomic(dir + "/cfg.json", std::string(R"({"dataset": {"root": ")") + dir +
+                                           R"(/kitti", "train_sequences": ["00", "01"], "width": 64, "height": 32,
+      "frame_interval": 2}, "seed": 0, "batch_size": 2, "steps": 1, "checkpoint_every": 0, "validate_every": 0,
+      "preset": "coprou-official", "model": {"depth_width": 0.25, "pose_width": 0.25}})");
+  const auto train = cli_test::run("train --quiet --config '" + dir + "/cfg.json' --out '" + dir + "/run'", dir);
+  INFO(train.err);
+  REQUIRE(train.status == 0);
+  fs::create_directories(dir + "/pred");
+  REQUIRE(cli_test::run("vo --weights '" + dir + "/run/final/posenet.safetensors' --sequence '" + dir +
+                            "/kitti/sequences/02' --interval 2 --out '" + dir + "/pred/02.txt'",
+                        dir)
+              .status == 0);
+  CHECK(cli_test::count_lines(cli_test::slurp(dir + "/pred/02.txt")) == 10);  // frames 0, 2, ..., 18
+  const auto ev = cli_test::run("eval --gt-dir '" + dir + "/kitti/poses' --pred-dir '" + dir + "/pred' --interval 2 --scenes '" +
+                                    dir + "/kitti/scenes.json' --json",
+                                dir);
+  REQUIRE(ev.status == 0);
+  const auto j = nlohmann::json::parse(ev.out);
+  CHECK(j["sequences"]["scene-0003"]["frames"] == 10);  // named by its scene
+  CHECK(std::isfinite(j["mean"]["ate"].get<double>()));
+}
