@@ -318,8 +318,9 @@ struct SceneVideo {
 };
 
 /// Follows `camera`'s sample_data chain through `scene`: start at the first sample's key frame of
-/// that channel, then `next` until it is "", belongs to another scene or lies after the last
-/// sample. Errors (one line each, naming the file and token): a dangling token, a chain that
+/// that channel, then `next` up to the key frame of the last sample (or until `next` is "" or
+/// belongs to another scene). A sample's timestamp is its LIDAR_TOP sweep's, not the camera's, so
+/// the end is found by the key frame, not by time. Errors (one line each, naming the file and token): a dangling token, a chain that
 /// returns to a frame (a cycle) or whose prev does not point back, timestamps that do not
 /// increase, a frame of another channel, a chain that ends before the last sample, a key-frame
 /// count other than nbr_samples, a camera without intrinsics or whose calibration changes.
@@ -374,7 +375,7 @@ inline SceneVideo scene_video(const Tables& t, const std::string& scene_token, c
     v.frames.push_back({&d, ego.ego_to_world * calib.sensor_to_ego});
     v.key_frames += d.is_key_frame;
     visited.insert(d.token);
-    if (d.next.empty()) break;
+    if (d.next.empty() || (d.is_key_frame && d.sample_token == last.token)) break;
     const SampleDataRecord& n = t.get(t.sample_data, "sample_data", d.next, "sample_data", d.token, "next");
     if (visited.count(n.token))
       fail(t.file("sample_data"), ": token '", d.token, "': next '", n.token, "' was already visited (a cycle in the ", camera,
@@ -383,7 +384,7 @@ inline SceneVideo scene_video(const Tables& t, const std::string& scene_token, c
       fail(t.file("sample_data"), ": token '", n.token, "': prev is '", n.prev, "', not '", d.token,
            "' that names it as next (a broken chain)");
     const SampleRecord& ns = t.get(t.samples, "sample", n.sample_token, "sample_data", n.token, "sample_token");
-    if (ns.scene_token != scene.token || n.timestamp > last.timestamp) break;
+    if (ns.scene_token != scene.token) break;
     if (n.timestamp <= d.timestamp)
       fail(t.file("sample_data"), ": token '", n.token, "': timestamp ", n.timestamp, " does not increase (previous frame '",
            d.token, "' at ", d.timestamp, ")");

@@ -37,6 +37,8 @@ struct NuscenesFixtureOptions {
 
 constexpr int kKeyFrameEvery = 6;            ///< 12 Hz camera, 2 Hz samples (nuScenes)
 constexpr long long kFramePeriodUs = 83333;  ///< 1/12 s in microseconds (plus a small jitter)
+/// A sample's timestamp is its lidar sweep's, which precedes the camera's key frame (as in nuScenes).
+constexpr long long kLidarLeadUs = 4500;
 
 /// What the import of one fixture scene must reproduce.
 struct FixtureScene {
@@ -172,7 +174,7 @@ inline std::vector<FixtureScene> write_nuscenes_fixture(const NuscenesFixtureOpt
     const int samples = (s.imported_frames - 1) / kKeyFrameEvery + 1;
     auto sample_tok = [&](int i) { return i < 0 || i >= samples ? std::string() : token(o.seed, kSample, k, i); };
     for (int i = 0; i < samples; ++i)
-      sample_t.push_back({{"token", sample_tok(i)}, {"timestamp", s.timestamps[static_cast<size_t>(i * kKeyFrameEvery)]},
+      sample_t.push_back({{"token", sample_tok(i)}, {"timestamp", s.timestamps[static_cast<size_t>(i * kKeyFrameEvery)] - kLidarLeadUs},
                           {"scene_token", s.token}, {"prev", sample_tok(i - 1)}, {"next", sample_tok(i + 1)}});
     scene_t.push_back({{"token", s.token}, {"log_token", token(o.seed, kLog, k, 0)}, {"nbr_samples", samples},
                        {"first_sample_token", sample_tok(0)}, {"last_sample_token", sample_tok(samples - 1)},
@@ -196,7 +198,7 @@ inline std::vector<FixtureScene> write_nuscenes_fixture(const NuscenesFixtureOpt
     // the lidar's key frames first, the camera's in reverse: the import follows tokens, not file order
     auto lidar_tok = [&](int i) { return i < 0 || i >= samples ? std::string() : token(o.seed, kLidarData, k, i); };
     for (int i = 0; i < samples; ++i) {
-      const long long ts = s.timestamps[static_cast<size_t>(i * kKeyFrameEvery)] + 450;
+      const long long ts = s.timestamps[static_cast<size_t>(i * kKeyFrameEvery)] - kLidarLeadUs;
       const Eigen::Matrix4d ego = W * s.camera_to_world[static_cast<size_t>(i * kKeyFrameEvery)] * M_inv;
       ego_t.push_back(rigid_json(ego, {{"token", token(o.seed, kLidarEgo, k, i)}, {"timestamp", ts}}));
       data_t.push_back({{"token", lidar_tok(i)}, {"sample_token", sample_tok(i)},
