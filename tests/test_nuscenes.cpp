@@ -202,6 +202,9 @@ TEST_CASE("nuscenes-import --split and --split-file select the right scenes", "[
   const auto twice = list("--split train+scene-0001");
   CHECK(error_lines(twice.err) == V{"coprou: error: nuscenes-import: scene 'scene-0001' is selected twice"});
   CHECK(error_lines(list("--split train++val").err).size() == 1);
+  const auto version = list("--version v1.0-mini");
+  CHECK(error_lines(version.err) ==
+        V{"coprou: error: " + fixture_root() + "/v1.0-mini: no such folder (the tables of version 'v1.0-mini' under the dataroot)"});
 }
 
 TEST_CASE("nuscenes-import: malformed tables fail with one line naming the file and the token", "[nuscenes][cli][errors]") {

@@ -19,6 +19,7 @@
 #include <algorithm>
 #include <cctype>
 #include <cmath>
+#include <filesystem>
 #include <functional>
 #include <map>
 #include <set>
@@ -217,6 +218,9 @@ inline Tables read_tables(const std::string& dataroot, const std::string& versio
   t.dataroot = dataroot;
   t.version = version;
   t.dir = dataroot + "/" + version;
+  std::error_code ec;
+  if (!std::filesystem::is_directory(t.dir, ec))
+    fail(t.dir, ": no such folder (the tables of version '", version, "' under the dataroot)");
   using detail::Record;
   detail::read_table(t.file("log"), t.logs, [](const Record& r) {
     return LogRecord{"", r.str("logfile"), r.str("vehicle"), r.str("date_captured"), r.str("location")};
