@@ -4,7 +4,12 @@
 #include <cstdlib>
 #include <fstream>
 #include <iterator>
+#include <sstream>
 #include <string>
+#include <utility>
+#include <vector>
+
+#include <nlohmann/json.hpp>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -40,6 +45,25 @@ inline int count_lines(const std::string& s) {
   int n = 0;
   for (char c : s) n += c == '\n';
   return n;
+}
+
+/// The `loss.total` of every logged step of a `coprou train` log.jsonl (skipped steps left out).
+inline std::vector<double> logged_totals(const std::string& log_path) {
+  std::vector<double> v;
+  std::istringstream in(slurp(log_path));
+  std::string line;
+  while (std::getline(in, line)) {
+    const auto j = nlohmann::json::parse(line);
+    if (j.contains("loss")) v.push_back(j["loss"]["total"].get<double>());
+  }
+  return v;
+}
+
+/// The mean of the first n and of the last n values.
+inline std::pair<double, double> first_last_means(const std::vector<double>& t, size_t n) {
+  double first = 0, last = 0;
+  for (size_t i = 0; i < n && i < t.size(); ++i) first += t[i] / double(n), last += t[t.size() - 1 - i] / double(n);
+  return {first, last};
 }
 
 }  // namespace cli_test

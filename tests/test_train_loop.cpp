@@ -17,6 +17,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "cli_run.hpp"
 #include "coprou/core/rng.hpp"
 #include "coprou/io/safetensors.hpp"
 #include "coprou/train/checkpoint.hpp"
@@ -73,17 +74,6 @@ std::string tiny_config(const std::string& extra = "") {
          extra + "}";
 }
 
-std::vector<double> logged_totals(const std::string& log) {
-  std::vector<double> v;
-  std::istringstream in(slurp(log));
-  std::string line;
-  while (std::getline(in, line)) {
-    const auto j = nlohmann::json::parse(line);
-    if (j.contains("loss")) v.push_back(j["loss"]["total"].get<double>());
-  }
-  return v;
-}
-
 }  // namespace
 
 TEST_CASE("train: a stopped and resumed run equals an uninterrupted one byte for byte", "[train][resume]") {
@@ -105,7 +95,7 @@ TEST_CASE("train: a stopped and resumed run equals an uninterrupted one byte for
     REQUIRE(!x.empty());
     CHECK(x == y);
   }
-  CHECK(logged_totals(a + "/log.jsonl") == logged_totals(b + "/log.jsonl"));
+  CHECK(cli_test::logged_totals(a + "/log.jsonl") == cli_test::logged_totals(b + "/log.jsonl"));
   // coprou diagnose scores the last checkpoint exactly as the final weights it equals
   const std::string common = "diagnose --data '" + dataset() + "' --sequence 01 --width 64 --height 32 --json '";
   REQUIRE(coprou_cmd(common + a + "/diag_final.json' --weights '" + a + "/final'").status == 0);
@@ -133,17 +123,16 @@ TEST_CASE("train: one thread and two threads give the same bytes", "[train][thre
     REQUIRE(!x.empty());
     CHECK(x == y);
   }
-  CHECK(logged_totals(a + "/log.jsonl") == logged_totals(b + "/log.jsonl"));
+  CHECK(cli_test::logged_totals(a + "/log.jsonl") == cli_test::logged_totals(b + "/log.jsonl"));
 }
 
 TEST_CASE("train: the loss decreases over a short run", "[train]") {
   const std::string cfg = write_config("decrease", tiny_config(R"(, "lr": 1e-3, "augment": {"flip": false, "scale_crop": 0})"));
   const std::string out = base_dir() + "/run_dec";
   REQUIRE(coprou_cmd("train --config '" + cfg + "' --out '" + out + "' --quiet --set steps=40 --set checkpoint_every=0").status == 0);
-  const std::vector<double> t = logged_totals(out + "/log.jsonl");
+  const std::vector<double> t = cli_test::logged_totals(out + "/log.jsonl");
   REQUIRE(t.size() == 40);
-  double first = 0, last = 0;
-  for (int i = 0; i < 8; ++i) first += t[size_t(i)] / 8, last += t[t.size() - 1 - size_t(i)] / 8;
+  const auto [first, last] = cli_test::first_last_means(t, 8);
   INFO("mean total of the first 8 steps " << first << ", of the last 8 " << last);
   CHECK(last < first - 0.05);
 }
@@ -309,7 +298,7 @@ TEST_CASE("train: killed with SIGKILL at any point, then resumed, equals the uni
     REQUIRE(r.status == 0);
     CHECK(slurp(b + "/final/posenet.safetensors") == ref_pose);
     CHECK(slurp(b + "/final/depthnet.safetensors") == ref_depth);
-    CHECK(logged_totals(b + "/log.jsonl") == logged_totals(a + "/log.jsonl"));
+    CHECK(cli_test::logged_totals(b + "/log.jsonl") == cli_test::logged_totals(a + "/log.jsonl"));
   }
   CHECK(killed >= 2);  // most kills landed inside the run
 

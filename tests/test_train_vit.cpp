@@ -92,17 +92,6 @@ std::string write_config(const std::string& name, const std::string& extra_model
 
 nlohmann::json summary(const std::string& run) { return nlohmann::json::parse(cli_test::slurp(run + "/train_summary.json")); }
 
-std::vector<double> logged_totals(const std::string& log) {
-  std::vector<double> v;
-  std::istringstream in(cli_test::slurp(log));
-  std::string line;
-  while (std::getline(in, line)) {
-    const auto j = nlohmann::json::parse(line);
-    if (j.contains("loss")) v.push_back(j["loss"]["total"].get<double>());
-  }
-  return v;
-}
-
 /// The tensors of two weight files, name by name and byte by byte (a checkpoint's metadata holds
 /// its run's configuration, so whole files differ where the configurations do).
 bool same_tensors(const std::string& a, const std::string& b) {
@@ -134,7 +123,7 @@ void check_same_run(const std::string& a, const std::string& b, bool same_config
   INFO(a << " vs " << b << ": " << ck);
   if (same_config) CHECK((cli_test::slurp(a + ck) == cli_test::slurp(b + ck)));
   else CHECK(same_tensors(a + ck, b + ck));
-  CHECK(logged_totals(a + "/log.jsonl") == logged_totals(b + "/log.jsonl"));
+  CHECK(cli_test::logged_totals(a + "/log.jsonl") == cli_test::logged_totals(b + "/log.jsonl"));
 }
 
 }  // namespace
@@ -228,10 +217,9 @@ TEST_CASE("train vits-dpt: the loss decreases over a short run", "[train][vit]")
   REQUIRE(coprou_cmd("train --config '" + cfg + "' --out '" + out + "' --quiet --set steps=40 --set checkpoint_every=0 "
                      "--set augment.flip=false")
               .status == 0);
-  const std::vector<double> t = logged_totals(out + "/log.jsonl");
+  const std::vector<double> t = cli_test::logged_totals(out + "/log.jsonl");
   REQUIRE(t.size() == 40);
-  double first = 0, last = 0;
-  for (int i = 0; i < 8; ++i) first += t[size_t(i)] / 8, last += t[t.size() - 1 - size_t(i)] / 8;
+  const auto [first, last] = cli_test::first_last_means(t, 8);
   INFO("mean total of the first 8 steps " << first << ", of the last 8 " << last);
   CHECK(last < first - 0.05);
 }
