@@ -10,6 +10,7 @@
 #include "coprou/io/npy.hpp"
 #include "coprou/io/calib.hpp"
 #include "coprou/io/image.hpp"
+#include "coprou/io/png16.hpp"
 #include "coprou/io/pose_file.hpp"
 #include "coprou/io/safetensors.hpp"
 #include "coprou/train/config.hpp"
@@ -70,6 +71,13 @@ TEST_CASE("malformed: npy_version9.npy", "[malformed][npy]") {
 TEST_CASE("malformed: npy_no_shape.npy", "[malformed][npy]") {
   const std::string p = corpus("npy_no_shape.npy");
   CHECK(error_of([&] { read_npy(p); }) == p + ": .npy header has no 'shape' key");
+}
+
+// Found by tests/fuzz/fuzz_npy: a zero dimension made the element count 0, so the product of the
+// others was never checked, and NpyArray::size() overflowed multiplying them.
+TEST_CASE("malformed: npy_zero_dim_huge_shape.npy (0 x 2^32 x 2^32)", "[malformed][npy][fuzz]") {
+  const std::string p = corpus("npy_zero_dim_huge_shape.npy");
+  CHECK(error_of([&] { read_npy(p); }) == p + ": .npy shape [0,4294967296,4294967296] of <f4 is too large to be real");
 }
 
 // safetensors ---------------------------------------------------------------------------------
@@ -149,6 +157,36 @@ TEST_CASE("malformed: image_pgm16.png (a 16-bit PGM)", "[malformed][image]") {
 TEST_CASE("malformed: image_gif.png (a GIF)", "[malformed][image]") {
   const std::string p = corpus("image_gif.png");
   CHECK(error_of([&] { read_image(p); }) == p + ": not a PNG or JPEG file (no PNG or JPEG signature at the start)");
+}
+
+// Found by tests/fuzz/fuzz_image and fuzz_png16, refused before stb (2.27) decodes: a JPEG
+// Huffman table with more codes than its 256 symbols (stb writes past its tables, as in
+// CVE-2021-28021), and a PNG whose first IDAT chunk is empty (stb copies from a null pointer).
+TEST_CASE("malformed: jpeg_huffman_overflow.jpg (379 Huffman codes)", "[malformed][image][fuzz]") {
+  const std::string p = corpus("jpeg_huffman_overflow.jpg");
+  CHECK(error_of([&] { read_image(p); }) ==
+        p + ": JPEG Huffman table at byte 414 has 379 codes, more than 256, refused before decoding");
+}
+
+TEST_CASE("malformed: jpeg_huffman_past_end.jpg (a DHT segment longer than the file)", "[malformed][image][fuzz]") {
+  const std::string p = corpus("jpeg_huffman_past_end.jpg");
+  CHECK(error_of([&] { read_image(p); }) ==
+        p + ": JPEG Huffman tables at byte 175 run past the end of the file, refused before decoding");
+}
+
+TEST_CASE("malformed: png_empty_idat.png (through read_image and read_png16)", "[malformed][image][fuzz]") {
+  const std::string p = corpus("png_empty_idat.png");
+  const std::string expected = p + ": PNG with an empty IDAT chunk (at byte 33), refused before decoding";
+  CHECK(error_of([&] { read_image(p); }) == expected);
+  CHECK(error_of([&] { read_png16(p); }) == expected);
+}
+
+// The depth labels' reader makes the same checks as read_image before stb decodes.
+TEST_CASE("malformed: read_png16 refuses a GIF and an absurd header size", "[malformed][image]") {
+  const std::string gif = corpus("image_gif.png"), huge = corpus("png_inflates_huge.png");
+  CHECK(error_of([&] { read_png16(gif); }) == gif + ": not a PNG or JPEG file (no PNG or JPEG signature at the start)");
+  CHECK(error_of([&] { read_png16(huge); }) ==
+        huge + ": the image is 12000x12000, beyond the 16384 px a side and 134217728 pixels coprou reads");
 }
 
 // pose files, times.txt, calib.txt ------------------------------------------------------------

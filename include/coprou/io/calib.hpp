@@ -21,9 +21,9 @@ struct KittiCalib {
   std::array<int, 4> line{};                     ///< 1-based line of each `Pc:`, for messages
 };
 
-/// Reads P0..P3. A `Pc:` line must hold exactly 12 finite numbers and appear at most once.
-inline KittiCalib read_kitti_calib(const std::string& path) {
-  const std::string text = read_file_text(path);
+/// Parses P0..P3 from the text of the file `path` (which starts every message). A `Pc:` line must
+/// hold exactly 12 finite numbers and appear at most once.
+inline KittiCalib parse_kitti_calib(const std::string& text, const std::string& path) {
   KittiCalib calib;
   for (auto& P : calib.P) P.setZero();
   int line_no = 0;
@@ -49,6 +49,8 @@ inline KittiCalib read_kitti_calib(const std::string& path) {
   }
   return calib;
 }
+
+inline KittiCalib read_kitti_calib(const std::string& path) { return parse_kitti_calib(read_file_text(path), path); }
 
 /// K of `camera` (0..3): the left 3×3 of P_camera. It must be a pinhole matrix: fx, fy > 0 and
 /// last row (0, 0, 1). `path_for_errors` names the file in messages.

@@ -48,38 +48,113 @@ struct Image8 {
 constexpr int kMaxImageSide = 16384;
 constexpr int64_t kMaxImagePixels = int64_t(1) << 27;
 
-/// Reads a PNG or JPEG, converted to `channels` channels (3 = RGB). Before stb decodes anything,
-/// the file must start with the PNG or JPEG signature (stb is compiled with those two formats
-/// only) and its header's size must be within kMaxImageSide and kMaxImagePixels.
-inline Image8 read_image(const std::string& path, int channels = 3) {
-  const std::vector<char> bytes = read_file_bytes(path);
-  if (bytes.empty()) fail(path, ": empty file, not an image");
-  if (bytes.size() > size_t(1) << 30) fail(path, ": ", bytes.size(), " bytes, too large for an image file");
-  const auto* u = reinterpret_cast<const unsigned char*>(bytes.data());
-  static const unsigned char png_magic[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
-  const bool png = bytes.size() >= 8 && std::equal(png_magic, png_magic + 8, u);
-  const bool jpeg = bytes.size() >= 3 && u[0] == 0xff && u[1] == 0xd8 && u[2] == 0xff;
-  if (!png && !jpeg) fail(path, ": not a PNG or JPEG file (no PNG or JPEG signature at the start)");
-  auto check_size = [&](int64_t w, int64_t h) {
-    if (w > kMaxImageSide || h > kMaxImageSide || w * h > kMaxImagePixels)
-      fail(path, ": the image is ", w, "x", h, ", beyond the ", kMaxImageSide, " px a side and ", kMaxImagePixels,
-           " pixels coprou reads");
-  };
-  if (png && bytes.size() >= 24 && std::equal(u + 12, u + 16, "IHDR")) {  // the size, before stb reads it
-    auto be32 = [&](size_t at) { return (int64_t(u[at]) << 24) | (u[at + 1] << 16) | (u[at + 2] << 8) | u[at + 3]; };
-    check_size(be32(16), be32(20));
+namespace detail {
+inline uint32_t image_be32(const unsigned char* u) {
+  return (uint32_t(u[0]) << 24) | (uint32_t(u[1]) << 16) | (uint32_t(u[2]) << 8) | u[3];
+}
+
+/// Walks the chunks of a PNG (PNG §5.3: length, type, data, CRC) as far as they lie inside the file
+/// and refuses an empty IDAT chunk: stb 2.27 copies it from a null buffer (found by fuzz_png16).
+/// Truncation and the rest are stb's to report.
+inline void check_png_chunks(const unsigned char* u, size_t size, const std::string& name) {
+  for (size_t pos = 8; pos + 12 <= size;) {
+    const uint32_t length = image_be32(u + pos);
+    if (std::equal(u + pos + 4, u + pos + 8, "IDAT") && length == 0)
+      fail(name, ": PNG with an empty IDAT chunk (at byte ", pos, "), refused before decoding");
+    if (std::equal(u + pos + 4, u + pos + 8, "IEND") || length > size - pos - 12) return;
+    pos += 12 + size_t(length);
   }
-  int w = 0, h = 0, n = 0;
-  const int len = static_cast<int>(bytes.size());
-  if (!stbi_info_from_memory(u, len, &w, &h, &n)) fail(path, ": cannot decode image (", stbi_failure_reason(), ")");
+}
+
+/// Walks the marker segments of a JPEG (ITU T.81 §B.1: 0xFF, a marker, a 16-bit length counting
+/// itself; after SOS the entropy-coded data up to the next marker) the way stb 2.27 finds them,
+/// and refuses a Huffman table (DHT) whose 16 code counts add up to more than its 256 symbols or
+/// that runs past its segment or the file: stb would write past its tables (CVE-2021-28021, found by
+/// fuzz_image). The rest is stb's to report.
+inline void check_jpeg_segments(const unsigned char* u, size_t size, const std::string& name) {
+  size_t pos = 2;  // after SOI
+  while (pos + 1 < size) {
+    if (u[pos] != 0xff) {  // stb skips anything between segments
+      ++pos;
+      continue;
+    }
+    size_t at = pos + 1;
+    while (at < size && u[at] == 0xff) ++at;  // fill bytes
+    if (at >= size) return;
+    const unsigned marker = u[at];
+    pos = at + 1;
+    if (marker == 0xd9) return;                                                  // EOI
+    if (marker == 0x00 || marker == 0x01 || (marker >= 0xd0 && marker <= 0xd8)) continue;  // no length
+    if (pos + 2 > size) return;
+    const size_t end = pos + ((size_t(u[pos]) << 8) | u[pos + 1]);
+    if (marker == 0xc4 && end > size)  // stb would still read the tables that are there
+      fail(name, ": JPEG Huffman tables at byte ", pos, " run past the end of the file, refused before decoding");
+    if (end > size) return;
+    if (marker == 0xc4)
+      for (size_t table = pos + 2; table < end;) {
+        if (table + 17 > end)
+          fail(name, ": JPEG Huffman table at byte ", table, " runs past its segment, refused before decoding");
+        size_t codes = 0;
+        for (int i = 1; i <= 16; ++i) codes += u[table + i];
+        if (codes > 256 || table + 17 + codes > end)
+          fail(name, ": JPEG Huffman table at byte ", table, " has ", codes, " codes",
+               codes > 256 ? ", more than 256" : " that run past its segment", ", refused before decoding");
+        table += 17 + codes;
+      }
+    pos = end;
+    if (marker == 0xda)  // the entropy-coded data: up to a 0xFF that is neither stuffing (0xFF00) nor RSTn
+      while (pos + 1 < size &&
+             !(u[pos] == 0xff && u[pos + 1] != 0x00 && u[pos + 1] != 0xff && (u[pos + 1] < 0xd0 || u[pos + 1] > 0xd7)))
+        ++pos;
+  }
+}
+
+/// The checks before stb decodes anything: the bytes must start with the PNG or JPEG signature
+/// (stb is compiled with those two formats only) and the size in the header must be within
+/// kMaxImageSide and kMaxImagePixels. Returns the size and channel count stb reads from the
+/// header. `name` (the file) starts every message. The PNG chunks and JPEG segments are walked
+/// for what stb 2.27 itself mishandles (check_png_chunks, check_jpeg_segments).
+inline void checked_image_info(const unsigned char* u, size_t size, const std::string& name, int& w, int& h, int& n) {
+  if (size == 0) fail(name, ": empty file, not an image");
+  if (size > size_t(1) << 30) fail(name, ": ", size, " bytes, too large for an image file");
+  static const unsigned char png_magic[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+  const bool png = size >= 8 && std::equal(png_magic, png_magic + 8, u);
+  const bool jpeg = size >= 3 && u[0] == 0xff && u[1] == 0xd8 && u[2] == 0xff;
+  if (!png && !jpeg) fail(name, ": not a PNG or JPEG file (no PNG or JPEG signature at the start)");
+  auto check_size = [&](int64_t width, int64_t height) {
+    if (width > kMaxImageSide || height > kMaxImageSide || width * height > kMaxImagePixels)
+      fail(name, ": the image is ", width, "x", height, ", beyond the ", kMaxImageSide, " px a side and ",
+           kMaxImagePixels, " pixels coprou reads");
+  };
+  if (png && size >= 24 && std::equal(u + 12, u + 16, "IHDR"))  // the size, before stb reads it
+    check_size(image_be32(u + 16), image_be32(u + 20));
+  if (png) check_png_chunks(u, size, name);
+  if (jpeg) check_jpeg_segments(u, size, name);
+  if (!stbi_info_from_memory(u, static_cast<int>(size), &w, &h, &n))
+    fail(name, ": cannot decode image (", stbi_failure_reason(), ")");
   check_size(w, h);
+}
+}  // namespace detail
+
+/// Decodes a PNG or JPEG held in memory, converted to `channels` channels (1 to 4; 3 = RGB),
+/// after the checks of detail::checked_image_info. `name` (the file) starts every message.
+inline Image8 decode_image(const unsigned char* bytes, size_t size, const std::string& name, int channels = 3) {
+  check(channels >= 1 && channels <= 4, name, ": cannot convert an image to ", channels, " channels");
+  int w = 0, h = 0, n = 0;
+  detail::checked_image_info(bytes, size, name, w, h, n);
   Image8 img;
-  unsigned char* data = stbi_load_from_memory(u, len, &img.width, &img.height, &n, channels);
-  if (!data) fail(path, ": cannot decode image (", stbi_failure_reason(), ")");
+  unsigned char* data = stbi_load_from_memory(bytes, static_cast<int>(size), &img.width, &img.height, &n, channels);
+  if (!data) fail(name, ": cannot decode image (", stbi_failure_reason(), ")");
   img.channels = channels;
   img.pixels.assign(data, data + static_cast<size_t>(img.width) * img.height * channels);
   stbi_image_free(data);
   return img;
+}
+
+/// Reads a PNG or JPEG file (decode_image on its bytes).
+inline Image8 read_image(const std::string& path, int channels = 3) {
+  const std::vector<char> bytes = read_file_bytes(path);
+  return decode_image(reinterpret_cast<const unsigned char*>(bytes.data()), bytes.size(), path, channels);
 }
 
 namespace detail {

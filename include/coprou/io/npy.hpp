@@ -74,25 +74,25 @@ inline std::vector<int64_t> parse_shape_tuple(const std::string& tuple, const st
 
 }  // namespace detail
 
-inline NpyArray read_npy(const std::string& path) {
-  const std::vector<char> bytes = read_file_bytes(path);
+/// Parses the bytes of a .npy file held in memory; `path` (the file) starts every message.
+inline NpyArray parse_npy(const char* data, size_t size, const std::string& path) {
   static const char magic[] = "\x93NUMPY";
-  if (bytes.size() < 10 || std::memcmp(bytes.data(), magic, 6) != 0) fail(path, ": not a .npy file (bad magic string)");
-  const int major = static_cast<unsigned char>(bytes[6]);
+  if (size < 10 || std::memcmp(data, magic, 6) != 0) fail(path, ": not a .npy file (bad magic string)");
+  const int major = static_cast<unsigned char>(data[6]);
   size_t header_len = 0, offset = 0;
   if (major == 1) {
-    header_len = static_cast<unsigned char>(bytes[8]) | (static_cast<unsigned char>(bytes[9]) << 8);
+    header_len = static_cast<unsigned char>(data[8]) | (static_cast<unsigned char>(data[9]) << 8);
     offset = 10;
   } else if (major == 2 || major == 3) {
-    if (bytes.size() < 12) fail(path, ": truncated .npy header");
+    if (size < 12) fail(path, ": truncated .npy header");
     header_len = 0;
-    for (int i = 0; i < 4; ++i) header_len |= size_t(static_cast<unsigned char>(bytes[8 + i])) << (8 * i);
+    for (int i = 0; i < 4; ++i) header_len |= size_t(static_cast<unsigned char>(data[8 + i])) << (8 * i);
     offset = 12;
   } else {
     fail(path, ": unsupported .npy format version ", major);
   }
-  if (offset + header_len > bytes.size()) fail(path, ": truncated .npy header");
-  const std::string header(bytes.data() + offset, header_len);
+  if (offset + header_len > size) fail(path, ": truncated .npy header");
+  const std::string header(data + offset, header_len);
   const std::string descr = detail::npy_header_value(header, "descr", path);
   const std::string order = detail::npy_header_value(header, "fortran_order", path);
   const std::string shape_str = detail::npy_header_value(header, "shape", path);
@@ -115,20 +115,28 @@ inline NpyArray read_npy(const std::string& path) {
   }
   if (shape_str.size() < 2 || shape_str.front() != '(') fail(path, ": .npy shape is not a tuple");
   arr.shape = detail::parse_shape_tuple(shape_str, path);
-  const size_t data_offset = offset + header_len, data_bytes = bytes.size() - data_offset;
-  // The element count, checked before each product so that an absurd shape cannot overflow and
-  // wrap round to the file's size.
-  size_t n = std::find(arr.shape.begin(), arr.shape.end(), 0) != arr.shape.end() ? 0 : 1;
+  const size_t data_offset = offset + header_len, data_bytes = size - data_offset;
+  // The product of the non-zero dimensions, checked before each product so that an absurd shape
+  // cannot overflow and wrap round to the file's size, nor overflow NpyArray::size() or a tensor's
+  // size when a zero dimension makes the element count 0 (found by fuzz_npy).
+  const uint64_t limit = uint64_t(std::numeric_limits<int64_t>::max()) / item;
+  uint64_t nonzero = 1;
+  bool empty = false;
   for (int64_t s : arr.shape) {
-    if (n != 0 && n > std::numeric_limits<size_t>::max() / item / static_cast<size_t>(s))
+    if (s == 0) {
+      empty = true;
+      continue;
+    }
+    if (nonzero > limit / static_cast<uint64_t>(s))
       fail(path, ": .npy shape ", shape_string(arr.shape), " of ", descr, " is too large to be real");
-    n *= static_cast<size_t>(s);
+    nonzero *= static_cast<uint64_t>(s);
   }
+  const size_t n = empty ? 0 : static_cast<size_t>(nonzero);
   if (data_bytes != n * item)
     fail(path, ": .npy data size ", data_bytes, " bytes does not match shape ", shape_string(arr.shape), " of ", descr,
          " (", n * item, " bytes)");
   arr.values.resize(static_cast<size_t>(n));
-  const char* p = bytes.data() + data_offset;
+  const char* p = data + data_offset;
   for (size_t i = 0; i < n; ++i) {
     if (kind == f8) {
       double v;
@@ -147,6 +155,11 @@ inline NpyArray read_npy(const std::string& path) {
     }
   }
   return arr;
+}
+
+inline NpyArray read_npy(const std::string& path) {
+  const std::vector<char> bytes = read_file_bytes(path);
+  return parse_npy(bytes.data(), bytes.size(), path);
 }
 
 /// Converts to a tensor of a fixed rank; `expected` (-1 = any) is checked, naming `path`.

@@ -163,10 +163,12 @@ inline void write_png16(const std::string& path, const Image16& img, bool compre
   write_file_atomic(path, bytes.data(), bytes.size());
 }
 
-/// Decodes a PNG as 16-bit greyscale through stb (8-bit files are widened by stb as v·257).
+/// Decodes a PNG as 16-bit greyscale through stb (8-bit files are widened by stb as v·257), after
+/// the signature and size checks of read_image (detail::checked_image_info).
 inline Image16 decode_png16(const uint8_t* bytes, size_t size, const std::string& name) {
   Image16 img;
   int channels = 0;
+  detail::checked_image_info(bytes, size, name, img.width, img.height, channels);
   stbi_us* data = stbi_load_16_from_memory(bytes, static_cast<int>(size), &img.width, &img.height, &channels, 1);
   if (!data) fail(name, ": cannot decode 16-bit PNG (", stbi_failure_reason(), ")");
   img.pixels.assign(data, data + static_cast<size_t>(img.width) * img.height);

@@ -83,8 +83,8 @@ struct NumberedLine {
   std::vector<std::string> tokens;
 };
 
-inline std::vector<NumberedLine> pose_file_lines(const std::string& path) {
-  const std::string text = read_file_text(path);
+/// `text` is the content of the file `path` (which starts every message).
+inline std::vector<NumberedLine> pose_file_lines(const std::string& text, const std::string& path) {
   std::vector<NumberedLine> out;
   int line_no = 0, first_blank = 0;
   size_t pos = 0;
@@ -148,7 +148,7 @@ inline PoseFile kitti_from_lines(const std::string& path, const std::vector<Numb
 }  // namespace detail
 
 inline PoseFile read_kitti_poses(const std::string& path) {
-  return detail::kitti_from_lines(path, detail::pose_file_lines(path));
+  return detail::kitti_from_lines(path, detail::pose_file_lines(read_file_text(path), path));
 }
 
 /// Reads a TUM trajectory (`t tx ty tz qx qy qz qw`). Timestamps must strictly increase and the
@@ -182,27 +182,36 @@ inline PoseFile tum_from_lines(const std::string& path, const std::vector<Number
 }  // namespace detail
 
 inline PoseFile read_tum_poses(const std::string& path) {
-  return detail::tum_from_lines(path, detail::pose_file_lines(path));
+  return detail::tum_from_lines(path, detail::pose_file_lines(read_file_text(path), path));
 }
 
-/// Reads either format; `automatic` decides by the first pose line: 8 numbers → TUM,
-/// otherwise KITTI (which then reports a wrong column count itself).
+/// Parses the text of a pose file in either format; `automatic` decides by the first pose line:
+/// 8 numbers → TUM, otherwise KITTI (which then reports a wrong column count itself). `path`
+/// (the file) starts every message.
+inline PoseFile parse_pose_text(const std::string& text, const std::string& path,
+                                PoseFormat format = PoseFormat::automatic) {
+  const auto lines = detail::pose_file_lines(text, path);
+  const bool tum = format == PoseFormat::tum || (format == PoseFormat::automatic && lines.front().tokens.size() == 8);
+  return tum ? detail::tum_from_lines(path, lines) : detail::kitti_from_lines(path, lines);
+}
+
+/// Reads either format (parse_pose_text on the file's text).
 inline PoseFile read_pose_file(const std::string& path, PoseFormat format = PoseFormat::automatic) {
-  if (format == PoseFormat::kitti) return read_kitti_poses(path);
-  if (format == PoseFormat::tum) return read_tum_poses(path);
-  const auto lines = detail::pose_file_lines(path);
-  return lines.front().tokens.size() == 8 ? detail::tum_from_lines(path, lines) : detail::kitti_from_lines(path, lines);
+  return parse_pose_text(read_file_text(path), path, format);
 }
 
-/// One number per line (KITTI `times.txt`), e.g. the timestamps of a KITTI ground truth.
-inline std::vector<double> read_timestamps(const std::string& path) {
+/// One number per line (KITTI `times.txt`), from the text of the file `path`.
+inline std::vector<double> parse_timestamps(const std::string& text, const std::string& path) {
   std::vector<double> t;
-  for (const auto& nl : detail::pose_file_lines(path)) {
+  for (const auto& nl : detail::pose_file_lines(text, path)) {
     if (nl.tokens.size() != 1) fail(path, ":", nl.line, ": expected one timestamp, got ", nl.tokens.size(), " numbers");
     t.push_back(detail::parse_pose_number(nl.tokens[0], path, nl.line));
   }
   return t;
 }
+
+/// Reads a KITTI `times.txt`, e.g. the timestamps of a KITTI ground truth.
+inline std::vector<double> read_timestamps(const std::string& path) { return parse_timestamps(read_file_text(path), path); }
 
 namespace detail {
 inline void check_finite_pose(const Eigen::Matrix<double, 3, 4>& P, const std::string& path, size_t i) {

@@ -13,6 +13,7 @@
 #include <cstring>
 #include <map>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -135,13 +136,15 @@ class SafeTensorsFile {
     return v;
   }
 
-  static SafeTensorsFile read(const std::string& path) {
+  /// Parses the bytes of a file held in memory; `path` (the file) starts every message.
+  static SafeTensorsFile from_bytes(std::vector<char> bytes, const std::string& path) {
     SafeTensorsFile f;
     f.path = path;
-    f.bytes_ = read_file_bytes(path);
+    f.bytes_ = std::move(bytes);
     f.parse();
     return f;
   }
+  static SafeTensorsFile read(const std::string& path) { return from_bytes(read_file_bytes(path), path); }
 
  private:
   std::vector<char> bytes_;

@@ -266,9 +266,8 @@ inline TrainConfig config_from_json(const nlohmann::ordered_json& j, const std::
   return c;
 }
 
-/// The JSON text of a configuration file, parsed (one-line error naming the file otherwise).
-inline nlohmann::ordered_json read_config_json(const std::string& path) {
-  const std::string text = read_file_text(path);
+/// JSON text, parsed (one-line error naming the file `path` otherwise).
+inline nlohmann::ordered_json parse_config_json(const std::string& text, const std::string& path) {
   try {
     return nlohmann::ordered_json::parse(text);
   } catch (const std::exception& e) {
@@ -277,6 +276,11 @@ inline nlohmann::ordered_json read_config_json(const std::string& path) {
       if (ch == '\n') ch = ' ';
     fail(path, ": not valid JSON (", msg, ")");
   }
+}
+
+/// The JSON text of a configuration file, parsed.
+inline nlohmann::ordered_json read_config_json(const std::string& path) {
+  return parse_config_json(read_file_text(path), path);
 }
 
 inline TrainConfig read_config(const std::string& path) { return config_from_json(read_config_json(path), path); }

@@ -210,9 +210,8 @@ inline int count_frames(const std::string& dir) {
 inline void png_size(const std::string& path, int& width, int& height) {
   const std::vector<char> bytes = read_file_bytes(path);
   int channels = 0;
-  if (!stbi_info_from_memory(reinterpret_cast<const unsigned char*>(bytes.data()), static_cast<int>(bytes.size()),
-                             &width, &height, &channels))
-    fail(path, ": cannot decode image (", stbi_failure_reason(), ")");
+  coprou::detail::checked_image_info(reinterpret_cast<const unsigned char*>(bytes.data()), bytes.size(), path, width,
+                                     height, channels);
 }
 }  // namespace dataset_detail
 
