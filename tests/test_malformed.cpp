@@ -14,6 +14,7 @@
 #include "coprou/io/pose_file.hpp"
 #include "coprou/io/safetensors.hpp"
 #include "coprou/train/config.hpp"
+#include "coprou/train/dataset.hpp"
 
 using namespace coprou;
 
@@ -241,4 +242,36 @@ TEST_CASE("malformed: config_truncated.json", "[malformed][config]") {
   // nlohmann's own text follows; its position and wording are checked, not its error number
   CHECK_THAT(m, Catch::StartsWith(p + ": not valid JSON (") && Catch::Contains("unexpected end of input"));
   CHECK(m.find('\n') == std::string::npos);
+}
+
+// datasets (a folder each: ROOT/sequences/00/{calib.txt,image_2/}) ------------------------------
+
+namespace {
+train::DatasetOptions corpus_dataset(const std::string& name) {
+  train::DatasetOptions o;
+  o.root = corpus(name);
+  o.width = 16;
+  o.height = 16;
+  return o;
+}
+}  // namespace
+
+TEST_CASE("malformed: dataset_one_frame (a sequence of one frame)", "[malformed][dataset]") {
+  const train::DatasetOptions o = corpus_dataset("dataset_one_frame");
+  CHECK(error_of([&] { train::KittiDataset d(o); }) ==
+        o.root + ": no training samples (every sequence has fewer than 2k+1 = 3 frames; " + o.root +
+            "/sequences/00/image_2 has 1)");
+}
+
+// Only frame 0's size is read when the dataset opens (reading every header of a KITTI sequence
+// would read gigabytes); a frame of another size fails when it is loaded, naming both files.
+TEST_CASE("malformed: dataset_mixed_sizes (frame 1 is 18x16, frame 0 16x16)", "[malformed][dataset]") {
+  const train::DatasetOptions o = corpus_dataset("dataset_mixed_sizes");
+  train::KittiDataset data(o);
+  REQUIRE(data.size() == 1);
+  const std::string dir = o.root + "/sequences/00/image_2";
+  const std::string expected = dir + "/000001.png: image is 18x16 but " + dir + "/000000.png is 16x16";
+  CHECK(error_of([&] { data.load_frame(0, 2, 1); }) == expected);
+  train::Batch<float> batch;
+  CHECK(error_of([&] { data.load_batch({0}, nullptr, 0, 0, batch); }) == expected);
 }

@@ -268,8 +268,12 @@ class KittiDataset {
                  folder(static_cast<int>(s), cam).frames, " frames");
       }
     }
-    if (samples_.empty())
-      fail(o_.root, ": no training samples (every sequence has fewer than 2k+1 = ", 2 * k + 1, " frames)");
+    if (samples_.empty()) {  // name the longest folder, so that a one-frame sequence is easy to find
+      const Folder& longest = *std::max_element(folders_.begin(), folders_.end(),
+                                                [](const Folder& a, const Folder& b) { return a.frames < b.frames; });
+      fail(o_.root, ": no training samples (every sequence has fewer than 2k+1 = ", 2 * k + 1, " frames; ",
+           longest.dir, " has ", longest.frames, ")");
+    }
   }
 
   const DatasetOptions& options() const { return o_; }
