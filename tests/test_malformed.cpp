@@ -129,7 +129,8 @@ TEST_CASE("malformed: png_not_an_image.png", "[malformed][image]") {
 
 TEST_CASE("malformed: png_truncated.png", "[malformed][image]") {
   const std::string p = corpus("png_truncated.png");
-  CHECK(error_of([&] { read_image(p); }) == p + ": cannot decode image (Corrupt PNG)");
+  CHECK(error_of([&] { read_image(p); }) ==
+        p + ": PNG IDAT chunk at byte 33 claims 369 bytes, more than the 172 left in the file, refused before decoding");
 }
 
 // Sizes are checked from the header before stb decodes: 100000 x 100000 is beyond a side, and a
@@ -180,6 +181,14 @@ TEST_CASE("malformed: png_empty_idat.png (through read_image and read_png16)", "
   const std::string expected = p + ": PNG with an empty IDAT chunk (at byte 33), refused before decoding";
   CHECK(error_of([&] { read_image(p); }) == expected);
   CHECK(error_of([&] { read_png16(p); }) == expected);
+}
+
+// Found by tests/fuzz/fuzz_image as a timeout: stb allocates an IDAT chunk's claimed length (here
+// 1.5 GiB, from a 93-byte file) before it reads the data.
+TEST_CASE("malformed: png_idat_past_end.png (an IDAT chunk claiming 1.5 GiB)", "[malformed][image][fuzz]") {
+  const std::string p = corpus("png_idat_past_end.png");
+  CHECK(error_of([&] { read_image(p); }) == p +
+        ": PNG IDAT chunk at byte 33 claims 1610612754 bytes, more than the 52 left in the file, refused before decoding");
 }
 
 // The depth labels' reader makes the same checks as read_image before stb decodes.

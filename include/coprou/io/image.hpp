@@ -54,14 +54,20 @@ inline uint32_t image_be32(const unsigned char* u) {
 }
 
 /// Walks the chunks of a PNG (PNG §5.3: length, type, data, CRC) as far as they lie inside the file
-/// and refuses an empty IDAT chunk: stb 2.27 copies it from a null buffer (found by fuzz_png16).
-/// Truncation and the rest are stb's to report.
+/// and refuses two IDAT chunks that stb 2.27 mishandles (found by fuzz_png16 and fuzz_image): an
+/// empty one (stb copies it from a null buffer) and one longer than the rest of the file (stb
+/// allocates its claimed length, up to 2 GiB, before it reads the data). The rest is stb's to report.
 inline void check_png_chunks(const unsigned char* u, size_t size, const std::string& name) {
-  for (size_t pos = 8; pos + 12 <= size;) {
+  for (size_t pos = 8; pos + 8 <= size;) {
     const uint32_t length = image_be32(u + pos);
-    if (std::equal(u + pos + 4, u + pos + 8, "IDAT") && length == 0)
-      fail(name, ": PNG with an empty IDAT chunk (at byte ", pos, "), refused before decoding");
-    if (std::equal(u + pos + 4, u + pos + 8, "IEND") || length > size - pos - 12) return;
+    const bool past_end = length > size - pos - 8;  // the data; a missing CRC is stb's to report
+    if (std::equal(u + pos + 4, u + pos + 8, "IDAT")) {
+      if (length == 0) fail(name, ": PNG with an empty IDAT chunk (at byte ", pos, "), refused before decoding");
+      if (past_end)
+        fail(name, ": PNG IDAT chunk at byte ", pos, " claims ", length, " bytes, more than the ", size - pos - 8,
+             " left in the file, refused before decoding");
+    }
+    if (std::equal(u + pos + 4, u + pos + 8, "IEND") || past_end || size - pos - 8 - length < 4) return;
     pos += 12 + size_t(length);
   }
 }
