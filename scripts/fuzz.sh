@@ -5,7 +5,7 @@
 #   usage: scripts/fuzz.sh [--seconds N] [--jobs J] [--build-dir DIR] [parser...]
 #   parsers: image png16 npy safetensors pose_file times calib config (default: all)
 # Each harness runs N seconds (default 20) from its seed corpus tests/fuzz/corpus/<parser>/, which it
-# only reads; the inputs it finds go to DIR/corpus/<parser>/ (kept between runs). -jobs J runs J
+# only reads; the inputs it finds go to DIR/corpus/<parser>/ (kept between runs). --jobs J runs J
 # fuzzing processes per harness. Printed per harness: executions, executions per second, corpus size.
 # A crash, a sanitizer report, an exception other than coprou::Error, a timeout (-timeout, 10 s an
 # input) or running out of memory (-rss_limit_mb) fails the script; the input is kept as
@@ -78,9 +78,9 @@ for p in "${PARSERS[@]}"; do
   logs=("$log")
   if [ "$JOBS" -gt 1 ]; then logs=("$findings"/fuzz-*.log); cat "${logs[@]}" >>"$log" 2>/dev/null || true; fi
   # the last stat:: line of each process (a crash prints them twice); with several jobs, added up
-  stat() { awk -v key="stat::$1:" '$1 == key {last[FILENAME] = $2} END {for (f in last) n += last[f]; print n + 0}' "${logs[@]}"; }
-  execs=$(stat number_of_executed_units)
-  rate=$(stat average_exec_per_sec)
+  final_stat() { awk -v key="stat::$1:" '$1 == key {last[FILENAME] = $2} END {for (f in last) n += last[f]; print n + 0}' "${logs[@]}"; }
+  execs=$(final_stat number_of_executed_units)
+  rate=$(final_stat average_exec_per_sec)
   size=$(find "$corpus" -type f | wc -l)
   new_findings=$(find "$findings" -type f -newer "$BUILD_DIR/.start" \( -name 'crash-*' -o -name 'timeout-*' \
                    -o -name 'oom-*' -o -name 'leak-*' -o -name 'slow-unit-*' \) -printf '%f ')
