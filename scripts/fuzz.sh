@@ -37,8 +37,9 @@ done
 
 bash scripts/install_deps.sh clang libclang-rt-14-dev
 CXX="${FUZZ_CXX:-clang++}"
+# tests/fuzz/ignorelist.txt: the few checks left out inside third-party code, each with its reason
 FLAGS=(-std=c++17 -O1 -g -fno-omit-frame-pointer -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
-       -Iinclude -I/usr/include/eigen3)
+       -fsanitize-ignorelist=tests/fuzz/ignorelist.txt -Iinclude -I/usr/include/eigen3)
 mkdir -p "$BUILD_DIR"
 ROOT="$PWD"
 BUILD_DIR="$(cd "$BUILD_DIR" && pwd)"
@@ -48,7 +49,7 @@ build() {
   local p="$1" bin="$BUILD_DIR/fuzz_$1" dep="$BUILD_DIR/fuzz_$1.d"
   if [ -x "$bin" ] && [ -f "$dep" ]; then
     local stale=0 f
-    for f in $(sed -e 's/^[^:]*://' -e 's/\\$//' "$dep"); do
+    for f in tests/fuzz/ignorelist.txt $(sed -e 's/^[^:]*://' -e 's/\\$//' "$dep"); do
       [ "$f" -nt "$bin" ] && { stale=1; break; }
     done
     [ "$stale" = 0 ] && return 0

@@ -176,6 +176,14 @@ TEST_CASE("malformed: jpeg_huffman_past_end.jpg (a DHT segment longer than the f
         p + ": JPEG Huffman tables at byte 175 run past the end of the file, refused before decoding");
 }
 
+// Found by tests/fuzz/fuzz_image: a scan using a Huffman table that no DHT defined made stb decode
+// with its uninitialised tables (the outcome depended on the inputs decoded before).
+TEST_CASE("malformed: jpeg_undefined_huffman.jpg (a scan with no AC table)", "[malformed][image][fuzz]") {
+  const std::string p = corpus("jpeg_undefined_huffman.jpg");
+  CHECK(error_of([&] { read_image(p); }) ==
+        p + ": JPEG scan at byte 595 uses AC Huffman table 0, which no earlier DHT defines, refused before decoding");
+}
+
 TEST_CASE("malformed: png_empty_idat.png (through read_image and read_png16)", "[malformed][image][fuzz]") {
   const std::string p = corpus("png_empty_idat.png");
   const std::string expected = p + ": PNG with an empty IDAT chunk (at byte 33), refused before decoding";

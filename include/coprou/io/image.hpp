@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "coprou/core/error.hpp"
@@ -25,6 +26,10 @@
 #define STBI_ONLY_JPEG
 #define STBI_FAILURE_USERMSG
 #define STBI_MAX_DIMENSIONS 16384  // stb's own limit too, behind the checks of read_image
+// stb asserts on what corrupt input can reach (a JPEG Huffman code that its table does not match,
+// found by fuzz_image), so a debug build would abort where a release build goes on to stb's own
+// error checks; off in every build, a corrupt file is refused the same way.
+#define STBI_ASSERT(x) ((void)0)
 #include <stb/stb_image.h>
 #define STB_IMAGE_WRITE_STATIC
 #define STB_IMAGE_WRITE_IMPLEMENTATION
@@ -76,8 +81,13 @@ inline void check_png_chunks(const unsigned char* u, size_t size, const std::str
 /// itself; after SOS the entropy-coded data up to the next marker) the way stb 2.27 finds them,
 /// and refuses a Huffman table (DHT) whose 16 code counts add up to more than its 256 symbols or
 /// that runs past its segment or the file: stb would write past its tables (CVE-2021-28021, found by
-/// fuzz_image). The rest is stb's to report.
+/// fuzz_image). It also refuses a scan that uses a Huffman or quantization table no earlier DHT or
+/// DQT defined: stb would decode with whatever its uninitialised tables held (found by fuzz_image:
+/// the result, and a debug build's assertions, depended on the inputs decoded before). The rest is
+/// stb's to report.
 inline void check_jpeg_segments(const unsigned char* u, size_t size, const std::string& name) {
+  bool dc_defined[4] = {}, ac_defined[4] = {}, quant_defined[4] = {}, progressive = false;
+  std::vector<std::pair<unsigned, unsigned>> frame_quant;  // (component id, quantization table) of the SOF
   size_t pos = 2;  // after SOI
   while (pos + 1 < size) {
     if (u[pos] != 0xff) {  // stb skips anything between segments
@@ -105,8 +115,34 @@ inline void check_jpeg_segments(const unsigned char* u, size_t size, const std::
         if (codes > 256 || table + 17 + codes > end)
           fail(name, ": JPEG Huffman table at byte ", table, " has ", codes, " codes",
                codes > 256 ? ", more than 256" : " that run past its segment", ", refused before decoding");
+        if ((u[table] & 15) < 4) ((u[table] >> 4) == 0 ? dc_defined : ac_defined)[u[table] & 15] = true;
         table += 17 + codes;
       }
+    if (marker == 0xdb)  // DQT: Pq/Tq, then 64 values of 1 or 2 bytes
+      for (size_t table = pos + 2; table < end; table += 1 + 64 * ((u[table] >> 4) ? 2 : 1))
+        if ((u[table] & 15) < 4) quant_defined[u[table] & 15] = true;
+    if ((marker == 0xc0 || marker == 0xc1 || marker == 0xc2) && pos + 8 <= end) {  // the SOFs stb decodes
+      progressive = marker == 0xc2;
+      frame_quant.clear();
+      for (size_t c = pos + 8; c + 3 <= end && frame_quant.size() < u[pos + 7]; c += 3) frame_quant.push_back({u[c], u[c + 2]});
+    }
+    if (marker == 0xda && pos + 3 <= end) {  // SOS: Ns, Ns × (Cs, Td/Ta), Ss, Se, Ah/Al
+      const size_t ns = u[pos + 2], params = pos + 3 + 2 * ns;
+      if (params + 3 > end) return;
+      const bool dc = !progressive || (u[params] == 0 && (u[params + 2] >> 4) == 0);  // first DC scan
+      const bool ac = !progressive || u[params] > 0;
+      auto undefined = [&](const char* what, unsigned table) {
+        fail(name, ": JPEG scan at byte ", pos, " uses ", what, " table ", table, ", which no earlier ",
+             what[0] == 'q' ? "DQT" : "DHT", " defines, refused before decoding");
+      };
+      for (size_t i = 0; i < ns; ++i) {
+        const unsigned id = u[pos + 3 + 2 * i], td = u[pos + 4 + 2 * i] >> 4, ta = u[pos + 4 + 2 * i] & 15;
+        if (dc && td < 4 && !dc_defined[td]) undefined("DC Huffman", td);
+        if (ac && ta < 4 && !ac_defined[ta]) undefined("AC Huffman", ta);
+        for (const auto& [component, tq] : frame_quant)
+          if (component == id && tq < 4 && !quant_defined[tq]) undefined("quantization", tq);
+      }
+    }
     pos = end;
     if (marker == 0xda)  // the entropy-coded data: up to a 0xFF that is neither stuffing (0xFF00) nor RSTn
       while (pos + 1 < size &&
