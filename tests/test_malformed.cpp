@@ -10,9 +10,11 @@
 #include "coprou/io/npy.hpp"
 #include "coprou/io/calib.hpp"
 #include "coprou/io/image.hpp"
+#include "coprou/io/png16.hpp"
 #include "coprou/io/pose_file.hpp"
 #include "coprou/io/safetensors.hpp"
 #include "coprou/train/config.hpp"
+#include "coprou/train/dataset.hpp"
 
 using namespace coprou;
 
@@ -72,6 +74,13 @@ TEST_CASE("malformed: npy_no_shape.npy", "[malformed][npy]") {
   CHECK(error_of([&] { read_npy(p); }) == p + ": .npy header has no 'shape' key");
 }
 
+// Found by tests/fuzz/fuzz_npy: a zero dimension made the element count 0, so the product of the
+// others was never checked, and NpyArray::size() overflowed multiplying them.
+TEST_CASE("malformed: npy_zero_dim_huge_shape.npy (0 x 2^32 x 2^32)", "[malformed][npy][fuzz]") {
+  const std::string p = corpus("npy_zero_dim_huge_shape.npy");
+  CHECK(error_of([&] { read_npy(p); }) == p + ": .npy shape [0,4294967296,4294967296] of <f4 is too large to be real");
+}
+
 // safetensors ---------------------------------------------------------------------------------
 
 TEST_CASE("malformed: st_empty.safetensors", "[malformed][safetensors]") {
@@ -120,7 +129,8 @@ TEST_CASE("malformed: png_not_an_image.png", "[malformed][image]") {
 
 TEST_CASE("malformed: png_truncated.png", "[malformed][image]") {
   const std::string p = corpus("png_truncated.png");
-  CHECK(error_of([&] { read_image(p); }) == p + ": cannot decode image (Corrupt PNG)");
+  CHECK(error_of([&] { read_image(p); }) ==
+        p + ": PNG IDAT chunk at byte 33 claims 369 bytes, more than the 172 left in the file, refused before decoding");
 }
 
 // Sizes are checked from the header before stb decodes: 100000 x 100000 is beyond a side, and a
@@ -149,6 +159,52 @@ TEST_CASE("malformed: image_pgm16.png (a 16-bit PGM)", "[malformed][image]") {
 TEST_CASE("malformed: image_gif.png (a GIF)", "[malformed][image]") {
   const std::string p = corpus("image_gif.png");
   CHECK(error_of([&] { read_image(p); }) == p + ": not a PNG or JPEG file (no PNG or JPEG signature at the start)");
+}
+
+// Found by tests/fuzz/fuzz_image and fuzz_png16, refused before stb (2.27) decodes: a JPEG
+// Huffman table with more codes than its 256 symbols (stb writes past its tables, as in
+// CVE-2021-28021), and a PNG whose first IDAT chunk is empty (stb copies from a null pointer).
+TEST_CASE("malformed: jpeg_huffman_overflow.jpg (379 Huffman codes)", "[malformed][image][fuzz]") {
+  const std::string p = corpus("jpeg_huffman_overflow.jpg");
+  CHECK(error_of([&] { read_image(p); }) ==
+        p + ": JPEG Huffman table at byte 414 has 379 codes, more than 256, refused before decoding");
+}
+
+TEST_CASE("malformed: jpeg_huffman_past_end.jpg (a DHT segment longer than the file)", "[malformed][image][fuzz]") {
+  const std::string p = corpus("jpeg_huffman_past_end.jpg");
+  CHECK(error_of([&] { read_image(p); }) ==
+        p + ": JPEG Huffman tables at byte 175 run past the end of the file, refused before decoding");
+}
+
+// Found by tests/fuzz/fuzz_image: a scan using a Huffman table that no DHT defined made stb decode
+// with its uninitialised tables (the outcome depended on the inputs decoded before).
+TEST_CASE("malformed: jpeg_undefined_huffman.jpg (a scan with no AC table)", "[malformed][image][fuzz]") {
+  const std::string p = corpus("jpeg_undefined_huffman.jpg");
+  CHECK(error_of([&] { read_image(p); }) ==
+        p + ": JPEG scan at byte 595 uses AC Huffman table 0, which no earlier DHT defines, refused before decoding");
+}
+
+TEST_CASE("malformed: png_empty_idat.png (through read_image and read_png16)", "[malformed][image][fuzz]") {
+  const std::string p = corpus("png_empty_idat.png");
+  const std::string expected = p + ": PNG with an empty IDAT chunk (at byte 33), refused before decoding";
+  CHECK(error_of([&] { read_image(p); }) == expected);
+  CHECK(error_of([&] { read_png16(p); }) == expected);
+}
+
+// Found by tests/fuzz/fuzz_image as a timeout: stb allocates an IDAT chunk's claimed length (here
+// 1.5 GiB, from a 93-byte file) before it reads the data.
+TEST_CASE("malformed: png_idat_past_end.png (an IDAT chunk claiming 1.5 GiB)", "[malformed][image][fuzz]") {
+  const std::string p = corpus("png_idat_past_end.png");
+  CHECK(error_of([&] { read_image(p); }) == p +
+        ": PNG IDAT chunk at byte 33 claims 1610612754 bytes, more than the 52 left in the file, refused before decoding");
+}
+
+// The depth labels' reader makes the same checks as read_image before stb decodes.
+TEST_CASE("malformed: read_png16 refuses a GIF and an absurd header size", "[malformed][image]") {
+  const std::string gif = corpus("image_gif.png"), huge = corpus("png_inflates_huge.png");
+  CHECK(error_of([&] { read_png16(gif); }) == gif + ": not a PNG or JPEG file (no PNG or JPEG signature at the start)");
+  CHECK(error_of([&] { read_png16(huge); }) ==
+        huge + ": the image is 12000x12000, beyond the 16384 px a side and 134217728 pixels coprou reads");
 }
 
 // pose files, times.txt, calib.txt ------------------------------------------------------------
@@ -203,4 +259,36 @@ TEST_CASE("malformed: config_truncated.json", "[malformed][config]") {
   // nlohmann's own text follows; its position and wording are checked, not its error number
   CHECK_THAT(m, Catch::StartsWith(p + ": not valid JSON (") && Catch::Contains("unexpected end of input"));
   CHECK(m.find('\n') == std::string::npos);
+}
+
+// datasets (a folder each: ROOT/sequences/00/{calib.txt,image_2/}) ------------------------------
+
+namespace {
+train::DatasetOptions corpus_dataset(const std::string& name) {
+  train::DatasetOptions o;
+  o.root = corpus(name);
+  o.width = 16;
+  o.height = 16;
+  return o;
+}
+}  // namespace
+
+TEST_CASE("malformed: dataset_one_frame (a sequence of one frame)", "[malformed][dataset]") {
+  const train::DatasetOptions o = corpus_dataset("dataset_one_frame");
+  CHECK(error_of([&] { train::KittiDataset d(o); }) ==
+        o.root + ": no training samples (every sequence has fewer than 2k+1 = 3 frames; " + o.root +
+            "/sequences/00/image_2 has 1)");
+}
+
+// Only frame 0's size is read when the dataset opens (reading every header of a KITTI sequence
+// would read gigabytes); a frame of another size fails when it is loaded, naming both files.
+TEST_CASE("malformed: dataset_mixed_sizes (frame 1 is 18x16, frame 0 16x16)", "[malformed][dataset]") {
+  const train::DatasetOptions o = corpus_dataset("dataset_mixed_sizes");
+  train::KittiDataset data(o);
+  REQUIRE(data.size() == 1);
+  const std::string dir = o.root + "/sequences/00/image_2";
+  const std::string expected = dir + "/000001.png: image is 18x16 but " + dir + "/000000.png is 16x16";
+  CHECK(error_of([&] { data.load_frame(0, 2, 1); }) == expected);
+  train::Batch<float> batch;
+  CHECK(error_of([&] { data.load_batch({0}, nullptr, 0, 0, batch); }) == expected);
 }

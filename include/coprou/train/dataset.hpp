@@ -210,9 +210,8 @@ inline int count_frames(const std::string& dir) {
 inline void png_size(const std::string& path, int& width, int& height) {
   const std::vector<char> bytes = read_file_bytes(path);
   int channels = 0;
-  if (!stbi_info_from_memory(reinterpret_cast<const unsigned char*>(bytes.data()), static_cast<int>(bytes.size()),
-                             &width, &height, &channels))
-    fail(path, ": cannot decode image (", stbi_failure_reason(), ")");
+  coprou::detail::checked_image_info(reinterpret_cast<const unsigned char*>(bytes.data()), bytes.size(), path, width,
+                                     height, channels);
 }
 }  // namespace dataset_detail
 
@@ -269,8 +268,12 @@ class KittiDataset {
                  folder(static_cast<int>(s), cam).frames, " frames");
       }
     }
-    if (samples_.empty())
-      fail(o_.root, ": no training samples (every sequence has fewer than 2k+1 = ", 2 * k + 1, " frames)");
+    if (samples_.empty()) {  // name the longest folder, so that a one-frame sequence is easy to find
+      const Folder& longest = *std::max_element(folders_.begin(), folders_.end(),
+                                                [](const Folder& a, const Folder& b) { return a.frames < b.frames; });
+      fail(o_.root, ": no training samples (every sequence has fewer than 2k+1 = ", 2 * k + 1, " frames; ",
+           longest.dir, " has ", longest.frames, ")");
+    }
   }
 
   const DatasetOptions& options() const { return o_; }
