@@ -2,10 +2,12 @@
 # libFuzzer on every reader of outside input (tests/fuzz/fuzz_<parser>.cpp), with AddressSanitizer
 # and UBSan, built by clang++ directly (no CMake: one file a harness, rebuilt when it or a header it
 # includes changed) into its own folder, never part of scripts/test.sh's build.
-#   usage: scripts/fuzz.sh [--seconds N] [--jobs J] [--build-dir DIR] [parser...]
+#   usage: scripts/fuzz.sh [--seconds N] [--runs R --seed S] [--jobs J] [--build-dir DIR] [parser...]
 #   parsers: image png16 npy safetensors pose_file times calib config (default: all)
 # Each harness runs N seconds (default 20) from its seed corpus tests/fuzz/corpus/<parser>/, which it
-# only reads; the inputs it finds go to DIR/corpus/<parser>/ (kept between runs). --jobs J runs J
+# only reads; the inputs it finds go to DIR/corpus/<parser>/ (kept between runs). --runs R --seed S
+# instead runs R inputs a harness from libFuzzer's seed S (capped at 600 s): the same inputs on every
+# machine, so a run that passed here passes in CI (.ci/run uses this; exploring is --seconds' job). --jobs J runs J
 # fuzzing processes per harness. Printed per harness: executions, executions per second, corpus size.
 # A crash, a sanitizer report, an exception other than coprou::Error, a timeout (-timeout, 10 s an
 # input) or running out of memory (-rss_limit_mb) fails the script; the input is kept as
@@ -14,6 +16,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SECONDS_EACH=20
+RUNS=0
+SEED=0
 JOBS=1
 BUILD_DIR=build-fuzz
 PARSERS=()
@@ -22,8 +26,10 @@ while [ $# -gt 0 ]; do
   case "$1" in
     --seconds) SECONDS_EACH="$2"; shift 2 ;;
     --jobs) JOBS="$2"; shift 2 ;;
+    --runs) RUNS="$2"; shift 2 ;;
+    --seed) SEED="$2"; shift 2 ;;
     --build-dir) BUILD_DIR="$2"; shift 2 ;;
-    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
     -*) echo "fuzz: unknown option '$1'" >&2; exit 2 ;;
     *) PARSERS+=("$1"); shift ;;
   esac
@@ -34,6 +40,12 @@ for p in "${PARSERS[@]}"; do
 done
 [[ "$SECONDS_EACH" =~ ^[1-9][0-9]*$ ]] || { echo "fuzz: --seconds needs a positive integer, got '$SECONDS_EACH'" >&2; exit 2; }
 [[ "$JOBS" =~ ^[1-9][0-9]*$ ]] || { echo "fuzz: --jobs needs a positive integer, got '$JOBS'" >&2; exit 2; }
+[[ "$RUNS" =~ ^[0-9]+$ ]] || { echo "fuzz: --runs needs a non-negative integer, got '$RUNS'" >&2; exit 2; }
+[[ "$SEED" =~ ^[0-9]+$ ]] || { echo "fuzz: --seed needs a non-negative integer, got '$SEED'" >&2; exit 2; }
+if [ "$RUNS" -gt 0 ]; then
+  [ "$SEED" -gt 0 ] || { echo "fuzz: --runs needs --seed S (S > 0) so that every machine runs the same inputs" >&2; exit 2; }
+  [ "$JOBS" = 1 ] || { echo "fuzz: --runs runs one process a harness (no --jobs)" >&2; exit 2; }
+fi
 
 bash scripts/install_deps.sh clang libclang-rt-14-dev
 CXX="${FUZZ_CXX:-clang++}"
@@ -66,8 +78,14 @@ for p in "${PARSERS[@]}"; do
   mkdir -p "$corpus" "$findings"
   rm -f "$findings"/fuzz-*.log
   touch "$BUILD_DIR/.start"
-  args=(-max_total_time="$SECONDS_EACH" -timeout=10 -rss_limit_mb=2560 -print_final_stats=1
-        -artifact_prefix="$findings/")
+  args=(-timeout=10 -rss_limit_mb=2560 -print_final_stats=1 -artifact_prefix="$findings/")
+  if [ "$RUNS" -gt 0 ]; then
+    # the same inputs everywhere: a fixed seed, a fixed count, and an empty corpus of our own
+    rm -rf "$corpus" && mkdir -p "$corpus"
+    args+=(-runs="$RUNS" -seed="$SEED" -max_total_time=600)
+  else
+    args+=(-max_total_time="$SECONDS_EACH")
+  fi
   [ "$JOBS" -gt 1 ] && args+=(-jobs="$JOBS" -workers="$JOBS")
   rc=0
   # abort_on_error / halt_on_error: a sanitizer report is a crash, which libFuzzer keeps. New inputs
@@ -95,6 +113,6 @@ for p in "${PARSERS[@]}"; do
   echo "$line"
   summary+=("$line")
 done
-echo "fuzz: $SECONDS_EACH s a harness, $JOBS job(s):"
+if [ "$RUNS" -gt 0 ]; then echo "fuzz: $RUNS inputs a harness from seed $SEED:"; else echo "fuzz: $SECONDS_EACH s a harness, $JOBS job(s):"; fi
 printf '  %s\n' "${summary[@]}"
 exit "$status"
