@@ -19,6 +19,16 @@
 // depthnet-train: zero the gradients, a training-mode DepthNet forward of [B,3,H,W], the loss
 // ½|out₀|² over the finest output's two channels, backward, one AdamW update.
 // bench/train_step_torch.py does both in PyTorch.
+//   coprou-bench vit-forward [--batch 1 --width 826 --height 266] [--repeats 5] [--threads 2]
+// vit-forward: one forward of the frozen ViT-S/14 backbone (nn::Vit, the configuration of
+// nn::VitDepthNet) on [B,3,H,W] (H, W multiples of 14) to its four feature maps.
+//   coprou-bench dpt-train [--batch 4 --width 826 --height 266] [--out-width 416 --out-height 128]
+//                          [--repeats 5] [--threads 2]
+// dpt-train: zero the gradients, the DPT head forward from four random feature maps
+// [B,384,H/14,W/14] to [B,2,Ho,Wo] and its backward from a random output gradient (parameter
+// gradients only: the backbone is frozen, so no feature gradients). The trainer runs 416×128
+// training images through the backbone at 826×266 (or 364×112), hence the default output size.
+// bench/vit_torch.py does both in PyTorch.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -40,6 +50,7 @@
 #include "coprou/io/npy.hpp"
 #include "coprou/loss/objective.hpp"
 #include "coprou/nn/depthnet.hpp"
+#include "coprou/nn/depthnet_vit.hpp"
 #include "coprou/nn/optim.hpp"
 #include "coprou/nn/posenet.hpp"
 #include "coprou/train/step.hpp"
@@ -308,6 +319,90 @@ int depthnet_train(int argc, char** argv) {
   return 0;
 }
 
+// Weights of the ViT benchmarks (bench/vit_torch.py draws the same distributions): matrices and
+// kernels U(-1,1)·sqrt(3/fan_in), LayerNorm gains 1 + U(-0.1,0.1), LayerScale 0.15 + U(-0.05,0.05),
+// biases U(-0.02,0.02), class token and position embeddings U(-1,1).
+template <typename Module>
+void init_vit_weights(Module& net, uint64_t seed) {
+  Rng rng(seed);
+  net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
+    if (r.kind == nn::ParamKind::counter) return;
+    const std::string& n = r.name;
+    auto ends_with = [&n](const std::string& suffix) {
+      return n.size() >= suffix.size() && n.compare(n.size() - suffix.size(), suffix.size(), suffix) == 0;
+    };
+    double center = 0, scale = 1;
+    if (r.shape.size() >= 2 && ends_with("weight")) {
+      double fan = 1;
+      for (size_t k = 1; k < r.shape.size(); ++k) fan *= double(r.shape[k]);
+      scale = std::sqrt(3.0 / fan);
+    } else if (ends_with("gamma")) {
+      center = 0.15, scale = 0.05;
+    } else if (ends_with("weight")) {
+      center = 1, scale = 0.1;
+    } else if (ends_with("bias")) {
+      scale = 0.02;
+    }
+    for (int64_t i = 0; i < r.size; ++i) r.value[i] = float(center + scale * rng.uniform(-1, 1));
+  }));
+}
+
+void fill_uniform(Tensor4<float>& t, double lo, double hi, Rng& rng) {
+  for (Index i = 0; i < t.size(); ++i) t.data()[i] = float(rng.uniform(lo, hi));
+}
+
+long multiple_of_14(const std::map<std::string, std::string>& a, const std::string& key, long fallback) {
+  const long v = get(a, key, fallback);
+  if (v % 14) fail("--", key, " ", v, " is not a multiple of the patch size 14");
+  return v;
+}
+
+int vit_forward(int argc, char** argv) {
+  const auto a = parse(argc, argv, {"batch", "width", "height", "repeats", "threads"});
+  const long B = get(a, "batch", 1), W = multiple_of_14(a, "width", 826), H = multiple_of_14(a, "height", 266);
+  const int threads = set_threads(get(a, "threads", 2));
+  nn::Vit<float> vit = nn::VitDepthNet<float>().pretrained;  // ViT-S/14: dim 384, 12 blocks, 6 heads
+  init_vit_weights(vit, 11);
+  Rng rng(12);
+  Tensor4<float> x(B, 3, H, W);
+  fill_uniform(x, -2, 2, rng);
+  nn::VitFeatures<float> feats;
+  const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] { vit.forward(x, feats); });
+  nlohmann::ordered_json extra;
+  extra["tokens"] = 1 + (H / 14) * (W / 14);
+  report("vit-forward", B, W, H, threads, ms, extra);
+  return 0;
+}
+
+int dpt_train(int argc, char** argv) {
+  const auto a =
+      parse(argc, argv, {"batch", "width", "height", "out-width", "out-height", "repeats", "threads"});
+  const long B = get(a, "batch", 4), W = multiple_of_14(a, "width", 826), H = multiple_of_14(a, "height", 266);
+  const long Wo = get(a, "out-width", 416), Ho = get(a, "out-height", 128);
+  const int threads = set_threads(get(a, "threads", 2));
+  nn::DptHead<float> head = nn::VitDepthNet<float>().depth_head;  // features 64, out 48/96/192/384
+  init_vit_weights(head, 13);
+  Rng rng(14);
+  std::array<Tensor4<float>, 4> feats;
+  for (auto& f : feats) {
+    f.resize(B, head.in_dim, H / 14, W / 14);
+    fill_uniform(f, -1.7, 1.7, rng);  // about unit variance, as the final-normed features
+  }
+  Tensor4<float> d_out(B, 2, Ho, Wo);
+  fill_uniform(d_out, -1, 1, rng);
+  nn::DptCache<float> cache;
+  const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
+    nn::zero_grad<float>(head);
+    head.forward(feats, Ho, Wo, cache);
+    head.backward(feats, d_out, {{nullptr, nullptr, nullptr, nullptr}}, cache);
+  });
+  nlohmann::ordered_json extra;
+  extra["out_width"] = Wo;
+  extra["out_height"] = Ho;
+  report("dpt-train", B, W, H, threads, ms, extra);
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -319,7 +414,10 @@ int main(int argc, char** argv) {
       "       coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]\n"
       "                               [--preset coprou-paper] [--scales 3] [--repeats 5] [--threads 2]\n"
       "       coprou-bench depthnet-train [--batch 12 --width 192 --height 64] [--depth-width 1] [--repeats 5]\n"
-      "                                   [--threads 2]\n";
+      "                                   [--threads 2]\n"
+      "       coprou-bench vit-forward [--batch 1 --width 826 --height 266] [--repeats 5] [--threads 2]\n"
+      "       coprou-bench dpt-train [--batch 4 --width 826 --height 266] [--out-width 416 --out-height 128]\n"
+      "                              [--repeats 5] [--threads 2]\n";
   if (argc < 2 || std::string(argv[1]) == "--help") {
     std::cout << usage;
     return argc < 2 ? 1 : 0;
@@ -331,6 +429,8 @@ int main(int argc, char** argv) {
     if (cmd == "loss") return loss(argc, argv);
     if (cmd == "train-step") return train_step(argc, argv);
     if (cmd == "depthnet-train") return depthnet_train(argc, argv);
+    if (cmd == "vit-forward") return vit_forward(argc, argv);
+    if (cmd == "dpt-train") return dpt_train(argc, argv);
     fail("unknown subcommand '", cmd, "'");
   } catch (const std::exception& e) {
     std::cerr << "coprou-bench: error: " << e.what() << "\n";
