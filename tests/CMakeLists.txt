@@ -31,6 +31,10 @@ endforeach()
 add_test(NAME torch_objective COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/test_torch_objective.sh ${COPROU_SHARED_DIR})
 add_test(NAME torch_train_step
          COMMAND sh -c "/usr/bin/python3 -c 'import torch, torchvision' 2>/dev/null || { echo 'SKIP: python3-torch / python3-torchvision not installed'; exit 77; }; [ -d '${COPROU_SHARED_DIR}/parity/train-step-s7' ] || { echo 'SKIP: ${COPROU_SHARED_DIR}/parity/train-step-s7 not found'; exit 77; }; exec /usr/bin/python3 ${PROJECT_SOURCE_DIR}/bench/train_step_torch.py check-parity ${COPROU_SHARED_DIR}/parity/train-step-s7 --threads 1")
+# Our PyTorch ViT-S/14 + DPT of bench/vit_torch.py reproduces parity/depthnet-vits-s5 (float32
+# to 1e-4, float64 tightly), so the ViT benchmarks time the same network. Skipped (77) without torch.
+add_test(NAME torch_vit
+         COMMAND sh -c "/usr/bin/python3 -c 'import torch, torchvision' 2>/dev/null || { echo 'SKIP: python3-torch / python3-torchvision not installed'; exit 77; }; [ -d '${COPROU_SHARED_DIR}/parity/depthnet-vits-s5' ] || { echo 'SKIP: ${COPROU_SHARED_DIR}/parity/depthnet-vits-s5 not found'; exit 77; }; exec /usr/bin/python3 ${PROJECT_SOURCE_DIR}/bench/vit_torch.py check-parity ${COPROU_SHARED_DIR}/parity/depthnet-vits-s5 --threads 1")
 add_test(NAME convert_checkpoint
          COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/test_convert_checkpoint.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
-set_tests_properties(torch_objective torch_train_step convert_checkpoint PROPERTIES SKIP_RETURN_CODE 77)
+set_tests_properties(torch_objective torch_train_step torch_vit convert_checkpoint PROPERTIES SKIP_RETURN_CODE 77)
