@@ -37,6 +37,23 @@ BENCHES = {
     "posenet-train-416": (["posenet-train", "--batch", "4", "--width", "416", "--height", "128", "--repeats", "5"],
                           ["posenet_torch.py", "posenet-train", "--batch", "4", "--width", "416", "--height", "128",
                            "--repeats", "5"]),
+    # The paper's DepthNet (bench/vit_torch.py): the frozen ViT-S/14 at the trainer's backbone sizes
+    # (826x266 = 416x128 images by the released resize, 364x112 = net size 112), one image; the DPT
+    # head's training step on the features of a batch of 4, output 416x128 (the training images).
+    "vit-forward-826": (["vit-forward", "--batch", "1", "--width", "826", "--height", "266", "--repeats", "5"],
+                        ["vit_torch.py", "vit-forward", "--batch", "1", "--width", "826", "--height", "266",
+                         "--repeats", "5"]),
+    "vit-forward-364": (["vit-forward", "--batch", "1", "--width", "364", "--height", "112", "--repeats", "5"],
+                        ["vit_torch.py", "vit-forward", "--batch", "1", "--width", "364", "--height", "112",
+                         "--repeats", "5"]),
+    "dpt-train-826": (["dpt-train", "--batch", "4", "--width", "826", "--height", "266", "--out-width", "416",
+                       "--out-height", "128", "--repeats", "5"],
+                      ["vit_torch.py", "dpt-train", "--batch", "4", "--width", "826", "--height", "266",
+                       "--out-width", "416", "--out-height", "128", "--repeats", "5"]),
+    "dpt-train-364": (["dpt-train", "--batch", "4", "--width", "364", "--height", "112", "--out-width", "416",
+                       "--out-height", "128", "--repeats", "5"],
+                      ["vit_torch.py", "dpt-train", "--batch", "4", "--width", "364", "--height", "112",
+                       "--out-width", "416", "--out-height", "128", "--repeats", "5"]),
     "loss-832": (["loss", "--batch", "4", "--width", "832", "--height", "256", "--preset", "coprou-official",
                   "--repeats", "5"],
                  ["objective_torch.py", "--batch", "4", "--width", "832", "--height", "256", "--preset",
