@@ -361,7 +361,7 @@ int vit_forward(int argc, char** argv) {
   const auto a = parse(argc, argv, {"batch", "width", "height", "repeats", "threads"});
   const long B = get(a, "batch", 1), W = multiple_of_14(a, "width", 826), H = multiple_of_14(a, "height", 266);
   const int threads = set_threads(get(a, "threads", 2));
-  nn::Vit<float> vit = nn::VitDepthNet<float>().pretrained;  // ViT-S/14: dim 384, 12 blocks, 6 heads
+  nn::Vit<float> vit(384, 12, 6);  // ViT-S/14 as nn::VitDepthNet constructs it: dim 384, 12 blocks, 6 heads
   init_vit_weights(vit, 11);
   Rng rng(12);
   Tensor4<float> x(B, 3, H, W);
@@ -380,7 +380,7 @@ int dpt_train(int argc, char** argv) {
   const long B = get(a, "batch", 4), W = multiple_of_14(a, "width", 826), H = multiple_of_14(a, "height", 266);
   const long Wo = get(a, "out-width", 416), Ho = get(a, "out-height", 128);
   const int threads = set_threads(get(a, "threads", 2));
-  nn::DptHead<float> head = nn::VitDepthNet<float>().depth_head;  // features 64, out 48/96/192/384
+  nn::DptHead<float> head(384, 64, {{48, 96, 192, 384}});  // the `vits` head of nn::VitDepthNet
   init_vit_weights(head, 13);
   Rng rng(14);
   std::array<Tensor4<float>, 4> feats;
