@@ -53,10 +53,7 @@ const std::string& backbone_file() {
   path = base() + "/backbone.safetensors";
   nn::VitDepthNet<float> net;
   Rng rng(11);
-  struct Backbone {
-    nn::Vit<float>& vit;
-    void visit(const std::string& p, const nn::ParamVisitor<float>& fn) { vit.visit(p + "pretrained.", fn); }
-  } backbone{net.pretrained};
+  auto backbone = net.backbone();
   double fan_in = 1;
   backbone.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
     if (!r.value) return;

@@ -121,10 +121,7 @@ std::string load_vit_weights(coprou::train::VitVoModel<float>& model, const std:
     nn::load_weights<float>(model.depth, f);
     return "backbone and DPT head from " + path;
   }
-  struct Backbone {
-    nn::Vit<float>& vit;
-    void visit(const std::string& p, const nn::ParamVisitor<float>& fn) { vit.visit(p + "pretrained.", fn); }
-  } backbone{model.depth.pretrained};
+  auto backbone = model.depth.backbone();
   nn::load_weights<float>(backbone, f);
   return "backbone from " + path + ", DPT head random (seed)";
 }

@@ -33,8 +33,16 @@ class VitDepthNet {
   VitDepthNet() : pretrained(384, 12, 6), depth_head(384, 64, {{48, 96, 192, 384}}) {}
   VitDepthNet(Vit<T> backbone, DptHead<T> head) : pretrained(std::move(backbone)), depth_head(std::move(head)) {}
 
+  /// The backbone alone under its released names (`pretrained.*`): a module for
+  /// nn::load_weights / save_weights of a file that holds only the backbone.
+  struct BackboneView {
+    Vit<T>& vit;
+    void visit(const std::string& prefix, const ParamVisitor<T>& fn) { vit.visit(prefix + "pretrained.", fn); }
+  };
+  BackboneView backbone() { return BackboneView{pretrained}; }
+
   void visit(const std::string& prefix, const ParamVisitor<T>& fn) {
-    pretrained.visit(prefix + "pretrained.", fn);
+    backbone().visit(prefix, fn);
     depth_head.visit(prefix + "depth_head.", fn);
   }
 
