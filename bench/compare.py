@@ -3,10 +3,13 @@
 ratio PyTorch/coprou per round and its median (> 1: coprou is faster).
 
   bench/compare.py BUILD_DIR [--threads 2] [--rounds 4] [--only NAME[,NAME...]] [--json FILE]
+                   [--baseline-conv im2col]
 
 Each round runs every benchmark once with coprou-bench and once with the PyTorch script, one
 after the other, so both see the same machine load; the load average is printed with each round.
 Every run is its own process (warm-up inside it, then the median of its repeats).
+--baseline-conv im2col also runs coprou-bench with `--conv im2col` in every round (the
+convolutions as they were before Winograd) and prints coprou's speed-up over it.
 """
 import argparse
 import json
@@ -54,6 +57,15 @@ BENCHES = {
                        "--out-height", "128", "--repeats", "5"],
                       ["vit_torch.py", "dpt-train", "--batch", "4", "--width", "364", "--height", "112",
                        "--out-width", "416", "--out-height", "128", "--repeats", "5"]),
+    # single 3x3 stride-1 convolutions, forward + backward, at the shapes of a 416x128 training step
+    # (B = 4): the encoder's stages and the DepthNet decoder's reflection-padded layers
+    **{"conv-%d-%d-%dx%d%s" % (ci, co, w, h, "r" if r else ""): (
+        ["conv", "--batch", "4", "--in", str(ci), "--out", str(co), "--width", str(w), "--height", str(h),
+         "--reflect", str(r), "--repeats", "5"],
+        ["conv_torch.py", "--batch", "4", "--in", str(ci), "--out", str(co), "--width", str(w), "--height", str(h),
+         "--reflect", str(r), "--repeats", "5"])
+       for ci, co, w, h, r in [(64, 64, 104, 32, 0), (128, 128, 52, 16, 0), (256, 256, 26, 8, 0),
+                               (512, 512, 13, 4, 0), (16, 16, 416, 128, 1), (96, 32, 208, 64, 1)]},
     "loss-832": (["loss", "--batch", "4", "--width", "832", "--height", "256", "--preset", "coprou-official",
                   "--repeats", "5"],
                  ["objective_torch.py", "--batch", "4", "--width", "832", "--height", "256", "--preset",
@@ -83,6 +95,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--only", default="", help="comma-separated benchmark names: " + ", ".join(BENCHES))
     ap.add_argument("--json", default="", help="also write every measurement to this file")
+    ap.add_argument("--baseline-conv", default="", help="also time coprou-bench --conv THIS (e.g. im2col)")
     a = ap.parse_args()
     names = [n for n in a.only.split(",") if n] or list(BENCHES)
     for n in names:
@@ -95,7 +108,7 @@ def main():
     if py is None:
         sys.exit("compare.py: no python3 with torch and torchvision (Debian: python3-torch python3-torchvision)")
     threads = ["--threads", str(a.threads)]
-    records, ratios = [], {n: [] for n in names}
+    records, ratios, speedups = [], {n: [] for n in names}, {n: [] for n in names}
     for r in range(a.rounds):
         for n in names:
             ours_args, torch_args = BENCHES[n]
@@ -104,13 +117,23 @@ def main():
             theirs = run_json([py, os.path.join(HERE, torch_args[0])] + torch_args[1:] + threads)
             ratio = theirs["median_ms"] / ours["median_ms"]
             ratios[n].append(ratio)
-            print("round %d  %-18s coprou %9.1f ms  pytorch %9.1f ms  pytorch/coprou %5.2f  load %.2f"
-                  % (r + 1, n, ours["median_ms"], theirs["median_ms"], ratio, load), flush=True)
-            records.append({"round": r + 1, "bench": n, "load": load, "coprou": ours, "pytorch": theirs})
+            extra = ""
+            record = {"round": r + 1, "bench": n, "load": load, "coprou": ours, "pytorch": theirs}
+            if a.baseline_conv:
+                base = run_json([bench] + ours_args + threads + ["--conv", a.baseline_conv])
+                speedups[n].append(base["median_ms"] / ours["median_ms"])
+                extra = "  coprou --conv %s %9.1f ms (%.2fx)" % (a.baseline_conv, base["median_ms"], speedups[n][-1])
+                record["coprou_baseline"] = base
+            print("round %d  %-18s coprou %9.1f ms  pytorch %9.1f ms  pytorch/coprou %5.2f  load %.2f%s"
+                  % (r + 1, n, ours["median_ms"], theirs["median_ms"], ratio, load, extra), flush=True)
+            records.append(record)
     print("median over %d rounds, %d threads:" % (a.rounds, a.threads))
     for n in names:
         print("  %-18s pytorch/coprou %5.2f  (rounds: %s)" % (n, statistics.median(ratios[n]),
                                                             " ".join("%.2f" % x for x in ratios[n])))
+        if a.baseline_conv:
+            print("  %-18s speed-up over --conv %s %5.2f  (rounds: %s)" % (
+                n, a.baseline_conv, statistics.median(speedups[n]), " ".join("%.2f" % x for x in speedups[n])))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(records, f, indent=1)

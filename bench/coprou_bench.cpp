@@ -29,6 +29,11 @@
 // gradients only: the backbone is frozen, so no feature gradients). The trainer runs 416×128
 // training images through the backbone at 826×266 (or 364×112), hence the default output size.
 // bench/vit_torch.py does both in PyTorch.
+//   coprou-bench conv [--batch 4 --in 64 --out 64 --width 104 --height 32] [--reflect 0] [--repeats 5]
+// conv: one 3×3 stride-1 pad-1 convolution, forward and backward (dx, dW, db).
+// Every subcommand takes `--conv auto|im2col|winograd`: how the 3×3 stride-1 convolutions run
+// (nn::default_conv_algorithm; auto = Winograd where nn::Conv2d's rule picks it). The JSON
+// object names it as "conv".
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -110,6 +115,8 @@ void report(const std::string& name, long batch, long width, long height, int th
   j["min_ms"] = std::round(ms.front() * 1000) / 1000;
   j["max_ms"] = std::round(ms.back() * 1000) / 1000;
   for (const auto& e : extra.items()) j[e.key()] = e.value();
+  const nn::ConvAlgorithm conv = nn::default_conv_algorithm();
+  j["conv"] = conv == nn::ConvAlgorithm::im2col ? "im2col" : conv == nn::ConvAlgorithm::winograd ? "winograd" : "auto";
 #ifdef EIGEN_USE_BLAS
   j["blas"] = true;
 #else
@@ -403,6 +410,49 @@ int dpt_train(int argc, char** argv) {
   return 0;
 }
 
+int conv(int argc, char** argv) {
+  const auto a = parse(argc, argv, {"batch", "in", "out", "width", "height", "reflect", "repeats", "threads"});
+  const long B = get(a, "batch", 4), Ci = get(a, "in", 64), Co = get(a, "out", 64);
+  const long W = get(a, "width", 104), H = get(a, "height", 32);
+  const bool reflect = a.count("reflect") && a.at("reflect") != "0";
+  const int threads = set_threads(get(a, "threads", 2));
+  nn::Conv2d<float> layer(Ci, Co, 3, 1, 1, true, reflect ? nn::Padding::reflect : nn::Padding::zeros);
+  Rng rng(4);
+  for (Index i = 0; i < layer.weight.value.size(); ++i) layer.weight.value.data()[i] = float(rng.uniform(-0.1, 0.1));
+  Tensor4<float> x(B, Ci, H, W), y, dy(B, Co, H, W), dx(B, Ci, H, W);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-1, 1));
+  for (Index i = 0; i < dy.size(); ++i) dy.data()[i] = float(rng.uniform(-1, 1));
+  nn::ConvScratch<float> scratch;
+  const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
+    layer.forward(x, y, scratch);
+    dx.setZero();
+    layer.backward(x, dy, &dx, scratch);
+  });
+  nlohmann::ordered_json extra;
+  extra["in"] = Ci;
+  extra["out"] = Co;
+  extra["reflect"] = reflect;
+  extra["winograd"] = layer.uses_winograd(B, H, W);
+  report("conv", B, W, H, threads, ms, extra);
+  return 0;
+}
+
+// Takes `--conv NAME` out of argv (any position after the subcommand) and applies it.
+void apply_conv_option(int& argc, char** argv) {
+  for (int i = 2; i < argc; ++i) {
+    if (std::string(argv[i]) != "--conv") continue;
+    if (i + 1 >= argc) fail("--conv expects auto, im2col or winograd");
+    const std::string v = argv[i + 1];
+    if (v == "auto") nn::default_conv_algorithm() = nn::ConvAlgorithm::automatic;
+    else if (v == "im2col") nn::default_conv_algorithm() = nn::ConvAlgorithm::im2col;
+    else if (v == "winograd") nn::default_conv_algorithm() = nn::ConvAlgorithm::winograd;
+    else fail("--conv expects auto, im2col or winograd, not '", v, "'");
+    for (int k = i; k + 2 < argc; ++k) argv[k] = argv[k + 2];
+    argc -= 2;
+    return;
+  }
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -417,13 +467,18 @@ int main(int argc, char** argv) {
       "                                   [--threads 2]\n"
       "       coprou-bench vit-forward [--batch 1 --width 826 --height 266] [--repeats 5] [--threads 2]\n"
       "       coprou-bench dpt-train [--batch 4 --width 826 --height 266] [--out-width 416 --out-height 128]\n"
-      "                              [--repeats 5] [--threads 2]\n";
+      "                              [--repeats 5] [--threads 2]\n"
+      "       coprou-bench conv [--batch 4 --in 64 --out 64 --width 104 --height 32] [--reflect 0] [--repeats 5]\n"
+      "                         [--threads 2]\n"
+      "every subcommand: [--conv auto|im2col|winograd]   (how the 3x3 stride-1 convolutions run)\n";
   if (argc < 2 || std::string(argv[1]) == "--help") {
     std::cout << usage;
     return argc < 2 ? 1 : 0;
   }
   try {
     const std::string cmd = argv[1];
+    apply_conv_option(argc, argv);
+    if (cmd == "conv") return conv(argc, argv);
     if (cmd == "posenet-infer") return posenet_infer(argc, argv);
     if (cmd == "posenet-train") return posenet_train(argc, argv);
     if (cmd == "loss") return loss(argc, argv);

@@ -96,7 +96,7 @@ nn::ParamRef<double> param(Module& m, const std::string& name) {
 /// Checks dx and every parameter gradient of a layer with forward(x, y, cache) /
 /// backward(x, dy, dx*, cache).
 template <typename Layer, typename Cache>
-void check_layer(const std::string& name, Layer& layer, Tensor4<double>& x) {
+void check_layer(const std::string& name, Layer& layer, Tensor4<double>& x, GradCheckOptions opts = tight()) {
   Cache cache;
   Tensor4<double> y, dx;
   auto fwd = [&]() -> const Tensor4<double>& {
@@ -107,7 +107,7 @@ void check_layer(const std::string& name, Layer& layer, Tensor4<double>& x) {
     resize_zero(dx, dims_of(x));
     layer.backward(x, dy, &dx, cache);
     std::copy(dx.data(), dx.data() + dx.size(), g);
-  }));
+  }, opts));
   std::vector<std::string> names;
   layer.visit("", nn::ParamVisitor<double>([&](nn::ParamRef<double>& r) {
     if (r.kind == nn::ParamKind::parameter) names.push_back(r.name);
@@ -118,7 +118,7 @@ void check_layer(const std::string& name, Layer& layer, Tensor4<double>& x) {
       nn::zero_grad<double>(layer);
       layer.backward(x, dy, nullptr, cache);
       grad_of(layer, pn, g);
-    }));
+    }, opts));
   }
 }
 
@@ -213,6 +213,90 @@ TEST_CASE("Conv2d over chunks of the batch equals one item at a time", "[nn][con
         for (size_t i = 0; i < runs[0].size(); ++i) CHECK(runs[r][i] == Approx(runs[0][i]).epsilon(1e-12).margin(1e-12));
       }
     }
+}
+
+// The Winograd path against im2col (the oracle) on the shapes where tiles and padding meet:
+// odd and even sizes (tiles past the edge), sizes 1 and 2 (reflection replicates / reflects onto
+// the only other cell), chunks of one item and of the whole batch, with and without dx.
+TEST_CASE("Winograd F(2x2,3x3) equals im2col, forward and backward", "[nn][conv][winograd]") {
+  Rng rng(77);
+  const std::vector<std::pair<Index, Index>> sizes = {{1, 1}, {1, 5}, {2, 2}, {2, 3}, {3, 1},
+                                                       {5, 4}, {4, 7}, {7, 6}, {8, 8}};
+  for (auto mode : {nn::Padding::zeros, nn::Padding::reflect})
+    for (const auto& hw : sizes)
+      for (Index chunk : {1, 3}) {
+        const Index B = 3, H = hw.first, W = hw.second;
+        nn::Conv2d<double> conv(3, 5, 3, 1, 1, true, mode);
+        fill_uniform(conv.weight.value, rng);
+        fill_uniform(conv.bias.value, rng);
+        Tensor4<double> x(B, 3, H, W), dy(B, 5, H, W);
+        fill_uniform(x, rng);
+        fill_uniform(dy, rng);
+        std::vector<std::vector<double>> runs;
+        for (auto algo : {nn::ConvAlgorithm::im2col, nn::ConvAlgorithm::winograd}) {
+          conv.algorithm = algo;
+          REQUIRE(conv.uses_winograd(B, H, W) == (algo == nn::ConvAlgorithm::winograd));
+          // chunks of `chunk` items on both paths
+          conv.chunk_scalars = chunk * std::max<Index>(27 * H * W, 16 * 5 * ((H + 1) / 2) * ((W + 1) / 2));
+          nn::zero_grad<double>(conv);
+          nn::ConvScratch<double> scratch;
+          Tensor4<double> y, dx(dims_of(x));
+          dx.setConstant(0.25);  // backward adds into dx
+          conv.forward(x, y, scratch);
+          conv.backward(x, dy, &dx, scratch);
+          conv.backward(x, dy, nullptr, scratch);  // parameters only: adds the same again
+          std::vector<double> out(y.data(), y.data() + y.size());
+          out.insert(out.end(), dx.data(), dx.data() + dx.size());
+          out.insert(out.end(), conv.weight.grad.data(), conv.weight.grad.data() + conv.weight.grad.size());
+          out.insert(out.end(), conv.bias.grad.data(), conv.bias.grad.data() + conv.bias.grad.size());
+          runs.push_back(out);
+        }
+        INFO("H " << H << " W " << W << " chunk " << chunk << (mode == nn::Padding::reflect ? " reflect" : " zeros"));
+        REQUIRE(runs[1].size() == runs[0].size());
+        double worst = 0;
+        for (size_t i = 0; i < runs[0].size(); ++i) worst = std::max(worst, std::abs(runs[1][i] - runs[0][i]));
+        CHECK(worst < 1e-12);
+      }
+}
+
+TEST_CASE("Winograd convolution gradients, zero and reflection padding", "[nn][conv][winograd]") {
+  Rng rng(78);
+  for (auto mode : {nn::Padding::zeros, nn::Padding::reflect})
+    for (const auto& hw : std::vector<std::pair<Index, Index>>{{5, 6}, {2, 3}}) {
+      nn::Conv2d<double> conv(2, 3, 3, 1, 1, true, mode);
+      conv.algorithm = nn::ConvAlgorithm::winograd;
+      fill_uniform(conv.weight.value, rng);
+      fill_uniform(conv.bias.value, rng);
+      Tensor4<double> x(2, 2, hw.first, hw.second);
+      fill_uniform(x, rng);
+      // y is linear in x and in the weights, so a central difference is exact for any step; a
+      // larger one than the default keeps its rounding (eps·|f|/h) well below the tolerance.
+      GradCheckOptions opts = tight();
+      opts.step = 1e-3;
+      check_layer<nn::Conv2d<double>, nn::ConvScratch<double>>(
+          "winograd " + std::to_string(hw.first) + "x" + std::to_string(hw.second) +
+              (mode == nn::Padding::reflect ? " reflect" : " zeros"),
+          conv, x, opts);
+    }
+}
+
+TEST_CASE("automatic picks Winograd only for 3x3 stride 1 pad 1 with enough channels and pixels", "[nn][conv][winograd]") {
+  CHECK(nn::Conv2d<float>(64, 64, 3, 1, 1).uses_winograd(4, 32, 104));
+  CHECK(nn::Conv2d<float>(16, 16, 3, 1, 1, true, nn::Padding::reflect).uses_winograd(1, 32, 16));
+  CHECK_FALSE(nn::Conv2d<float>(16, 16, 3, 1, 1).uses_winograd(1, 31, 16));  // 496 pixels
+  CHECK_FALSE(nn::Conv2d<float>(512, 512, 3, 1, 1).uses_winograd(4, 4, 13));
+  CHECK_FALSE(nn::Conv2d<float>(16, 2, 3, 1, 1, true, nn::Padding::reflect).uses_winograd(4, 128, 416));
+  CHECK_FALSE(nn::Conv2d<float>(64, 64, 3, 2, 1).uses_winograd(4, 32, 104));
+  CHECK_FALSE(nn::Conv2d<float>(64, 64, 3, 1, 0).uses_winograd(4, 32, 104));
+  CHECK_FALSE(nn::Conv2d<float>(64, 64, 1, 1, 0).uses_winograd(4, 32, 104));
+  nn::Conv2d<float> forced(64, 64, 3, 1, 1);
+  forced.algorithm = nn::ConvAlgorithm::im2col;
+  CHECK_FALSE(forced.uses_winograd(4, 32, 104));
+  forced.algorithm = nn::ConvAlgorithm::winograd;
+  CHECK(forced.uses_winograd(1, 2, 2));
+  nn::default_conv_algorithm() = nn::ConvAlgorithm::im2col;
+  CHECK_FALSE(nn::Conv2d<float>(64, 64, 3, 1, 1).uses_winograd(4, 32, 104));
+  nn::default_conv_algorithm() = nn::ConvAlgorithm::automatic;
 }
 
 TEST_CASE("backward accumulates and a wrong gradient fails the check", "[nn][conv]") {

@@ -434,7 +434,13 @@ TEST_CASE("train-step-s7: float32 objective and networks each within 1e-3, split
   }
   WARN("output gradients, max|Δ|/max: float32 objective vs float64 objective on the same outputs "
        << objective_err << "; float64 objective on float32 vs on float64 outputs " << sensitivity);
-  CHECK(objective_err <= 1e-3);
+  // The same outputs can still sample different bilinear cells in the two objectives: the
+  // float32 objective computes the positions in float32. Each crossing within rounding distance
+  // of a cell edge gets run_parity's allowance; any other crossing fails.
+  bool objective_rounding = true;
+  const int objective_crossings = count_cell_crossings(step.objective(), objective, objective_rounding);
+  CHECK(objective_rounding);
+  CHECK(objective_err <= 1e-3 + 2.5e-2 * objective_crossings);
 
   // 2. the float32 networks' backward from the float64 run's output gradients
   for (size_t f = 0; f < 3; ++f) {

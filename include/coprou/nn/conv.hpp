@@ -1,4 +1,8 @@
-// Conv2d as im2col + GEMM (Eigen::Map over the row-major buffers), over chunks of the batch:
+// Conv2d. The 3×3 stride-1 pad-1 convolutions with enough channels and pixels run Winograd
+// F(2×2, 3×3) (nn/winograd.hpp: 2.25× fewer multiplications, its 16 GEMMs split over the
+// threads, results independent of the thread count); every other shape, and any conv whose
+// `algorithm` says so, runs im2col + GEMM (Eigen::Map over the row-major buffers), over chunks
+// of the batch:
 //   forward:  cols = im2col(x_b0 … x_b1)  // [Cin·k·k, n·Ho·Wo], item j in columns [j·P, (j+1)·P)
 //             Y = W · cols (+ bias)       // W viewed as [Cout, Cin·k·k]; Y scattered to y[b]
 //   backward: dY = dy_b0 … dy_b1 side by side, dW += dY · colsᵀ, dbias += Σ dY,
@@ -30,12 +34,32 @@
 #include "coprou/core/error.hpp"
 #include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
+#include "coprou/nn/gemm.hpp"
 #include "coprou/nn/param.hpp"
+#include "coprou/nn/winograd.hpp"
 
 namespace coprou {
 namespace nn {
 
 enum class Padding { zeros, reflect };
+
+/// How a Conv2d computes: im2col + GEMM (every shape), Winograd F(2×2, 3×3) (3×3, stride 1,
+/// padding 1 only; nn/winograd.hpp), or `automatic`: Winograd where it applies, both channel
+/// counts are at least `kWinogradMinChannels` and the call has at least `kWinogradMinPixels`
+/// output pixels (B·H·W), im2col elsewhere. Below those the transforms (of the weights above all:
+/// 16·Cin·Cout values per call) cost more than the multiplications they save (bench/README.md,
+/// `coprou-bench conv`). The two agree to rounding (tests/test_nn_layers.cpp: 1e-12 in double).
+enum class ConvAlgorithm { automatic, im2col, winograd };
+constexpr Index kWinogradMinChannels = 8;
+constexpr Index kWinogradMinPixels = 512;
+
+/// What `automatic` means for every Conv2d of the process (default: automatic itself, i.e. the
+/// rule above); coprou-bench's `--conv im2col` sets it to time the two against each other. Set it
+/// before any network runs, not while one does.
+inline ConvAlgorithm& default_conv_algorithm() {
+  static ConvAlgorithm algorithm = ConvAlgorithm::automatic;
+  return algorithm;
+}
 
 template <typename T>
 using RowMatrix = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
@@ -64,6 +88,9 @@ class ConvScratch {
   Index capacity() const { return buffer_.size(); }
   /// Scalars held by the output buffer.
   Index output_capacity() const { return output_.size(); }
+  /// The Winograd weight transform U and its gradient dU (n scalars each, contents unspecified).
+  T* winograd_u(Index n) { return view(u_, n, 1).data(); }
+  T* winograd_du(Index n) { return view(du_, n, 1).data(); }
 
  private:
   using Buffer = Eigen::Matrix<T, Eigen::Dynamic, 1>;
@@ -74,7 +101,7 @@ class ConvScratch {
     }
     return MatMap<T>(b.data(), rows, cols);
   }
-  Buffer buffer_, output_;
+  Buffer buffer_, output_, u_, du_;
 };
 
 /// The former name of a Conv2d call's "cache": it only ever held the im2col scratch.
@@ -108,6 +135,19 @@ class Conv2d {
   Index out_size(Index n) const { return (n + 2 * padding - kernel) / stride + 1; }
   bool is_pointwise() const { return kernel == 1 && stride == 1 && padding == 0; }
 
+  /// im2col or Winograd for this conv (see ConvAlgorithm); Winograd needs 3×3, stride 1, pad 1.
+  ConvAlgorithm algorithm = ConvAlgorithm::automatic;
+  bool winograd_applies() const { return kernel == 3 && stride == 1 && padding == 1; }
+  /// Whether a call on an input of B×H×W runs Winograd (the rule depends on shapes only).
+  bool uses_winograd(Index B, Index H, Index W) const {
+    if (!winograd_applies()) return false;
+    ConvAlgorithm a = algorithm == ConvAlgorithm::automatic ? default_conv_algorithm() : algorithm;
+    if (a == ConvAlgorithm::automatic)
+      return in_channels >= kWinogradMinChannels && out_channels >= kWinogradMinChannels &&
+             B * H * W >= kWinogradMinPixels;
+    return a == ConvAlgorithm::winograd;
+  }
+
   /// Column entries a chunk of batch items may fill (at least one whole item is always taken);
   /// 4 Mi scalars by default. Results do not depend on it beyond float rounding.
   Index chunk_scalars = Index(1) << 22;
@@ -128,6 +168,7 @@ class Conv2d {
           "Conv2d: reflection padding ", padding, " needs an input larger than ", H, "x", W);
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
     ensure_shape(y, {B, out_channels, Ho, Wo});
+    if (uses_winograd(B, H, W)) return forward_winograd(x, y, scratch);
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     const Index n = chunk_items(B, K * P);
     for (Index b0 = 0; b0 < B; b0 += n) {
@@ -166,6 +207,7 @@ class Conv2d {
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
     expect_shape(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
     if (dx) expect_shape(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
+    if (uses_winograd(B, H, W)) return backward_winograd(x, dy, dx, scratch);
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     MatMap<T> dWm(weight.grad.data(), out_channels, K);
     const Index n = chunk_items(B, K * P);
@@ -211,6 +253,59 @@ class Conv2d {
   }
 
  private:
+  // Winograd F(2×2, 3×3) over chunks of the batch (nn/winograd.hpp): U in the scratch's weight
+  // buffer, V in its column buffer, M in its output buffer.
+  Index winograd_chunk(Index B, Index H, Index W) const {
+    return chunk_items(B, winograd::kTaps * std::max(in_channels, out_channels) * winograd::Tiling(H, W).tiles());
+  }
+
+  void forward_winograd(const Tensor4<T>& x, Tensor4<T>& y, ConvScratch<T>& scratch) const {
+    const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3), Ci = in_channels, Co = out_channels;
+    const Index Tt = winograd::Tiling(H, W).tiles(), n = winograd_chunk(B, H, W);
+    const bool reflect = pad_mode == Padding::reflect;
+    T* U = scratch.winograd_u(winograd::kTaps * Co * Ci);
+    winograd::transform_weights(weight.value.data(), Co, Ci, U);
+    for (Index b0 = 0; b0 < B; b0 += n) {
+      const Index m = std::min(n, B - b0), Ts = m * Tt;
+      T* V = scratch.matrix(winograd::kTaps * Ci, Ts).data();
+      T* M = scratch.output(winograd::kTaps * Co, Ts).data();
+      winograd::input_transform(x, b0, m, reflect, V);
+      parallel_for(winograd::kTaps, [&](int64_t xi) {  // M[ξ] = U[ξ]·V[ξ]
+        gemm(false, Co, Ts, Ci, U + xi * Co * Ci, Ci, false, V + xi * Ci * Ts, Ts, false, M + xi * Co * Ts, Ts);
+      });
+      winograd::output_transform(M, b0, m, has_bias ? bias.value.data() : nullptr, y);
+    }
+  }
+
+  void backward_winograd(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, ConvScratch<T>& scratch) {
+    const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3), Ci = in_channels, Co = out_channels;
+    const Index Tt = winograd::Tiling(H, W).tiles(), n = winograd_chunk(B, H, W), P = H * W;
+    const bool reflect = pad_mode == Padding::reflect;
+    if (has_bias)
+      for (Index o = 0; o < Co; ++o)
+        for (Index b = 0; b < B; ++b)
+          bias.grad(o) += Eigen::Map<const Eigen::Matrix<T, Eigen::Dynamic, 1>>(dy.data() + (b * Co + o) * P, P).sum();
+    T* U = scratch.winograd_u(winograd::kTaps * Co * Ci);
+    T* dU = scratch.winograd_du(winograd::kTaps * Co * Ci);
+    winograd::transform_weights(weight.value.data(), Co, Ci, U);
+    std::fill_n(dU, winograd::kTaps * Co * Ci, T(0));
+    for (Index b0 = 0; b0 < B; b0 += n) {
+      const Index m = std::min(n, B - b0), Ts = m * Tt;
+      T* V = scratch.matrix(winograd::kTaps * Ci, Ts).data();
+      T* dM = scratch.output(winograd::kTaps * Co, Ts).data();
+      winograd::output_adjoint(dy, b0, m, dM);
+      winograd::input_transform(x, b0, m, reflect, V);
+      parallel_for(winograd::kTaps, [&](int64_t xi) {
+        const T* dMx = dM + xi * Co * Ts;
+        T* Vx = V + xi * Ci * Ts;
+        gemm(true, Co, Ci, Ts, dMx, Ts, false, Vx, Ts, true, dU + xi * Co * Ci, Ci);  // dU[ξ] += dM[ξ]·V[ξ]ᵀ
+        if (dx) gemm(false, Ci, Ts, Co, U + xi * Co * Ci, Ci, true, dMx, Ts, false, Vx, Ts);  // V spent: dV = Uᵀ·dM
+      });
+      if (dx) winograd::input_adjoint_add(V, b0, m, reflect, *dx);
+    }
+    winograd::weight_gradient_add(dU, Co, Ci, weight.grad.data());
+  }
+
   // Source index of a padded coordinate, or −1 for a zero-padded cell.
   Index source_index(Index i, Index n) const {
     if (i >= 0 && i < n) return i;

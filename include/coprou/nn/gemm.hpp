@@ -1,0 +1,77 @@
+// A serial GEMM on row-major buffers whose packing panels persist per thread: C (+)= op(A)·op(B).
+// Eigen's product expressions allocate the packed panels of A and B (often hundreds of KiB, so
+// glibc maps fresh pages for them) inside every product and free them again; a convolution that
+// runs 16 products per call (nn/winograd.hpp) spent a fifth of its time in page faults. This
+// calls Eigen's own blocked kernel (internal::general_matrix_matrix_product, the one the
+// expressions run, same blocking sizes) with panels held in per-thread buffers that grow to the
+// largest product seen and are then reused: no allocation in steady state.
+// Serial: callers that want threads split the work themselves (the results then do not depend on
+// the thread count). Uses Eigen internals that are the same in Eigen 3.3 and 3.4.
+#pragma once
+
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "coprou/core/tensor.hpp"
+
+namespace coprou {
+namespace nn {
+namespace detail {
+
+template <typename T, int slot>
+T* aligned_thread_buffer(Index n) {
+  thread_local std::vector<T, Eigen::aligned_allocator<T>> buffer;
+  if (static_cast<Index>(buffer.size()) < n) {
+    buffer.clear();
+    buffer.shrink_to_fit();  // free first: the peak is the new size, not old + new
+    buffer.resize(static_cast<size_t>(n));
+  }
+  return buffer.data();
+}
+
+// Eigen's blocking sizes for a (rows × depth)·(depth × cols) column-major product on one thread,
+// with the panels in this thread's persistent buffers.
+template <typename T>
+class PersistentBlocking : public Eigen::internal::level3_blocking<T, T> {
+ public:
+  PersistentBlocking(Index rows, Index cols, Index depth) {
+    this->m_mc = rows;
+    this->m_nc = cols;
+    this->m_kc = depth;
+    Eigen::internal::computeProductBlockingSizes<T, T, 1, Index>(this->m_kc, this->m_mc, this->m_nc, Index(1));
+    this->m_blockA = aligned_thread_buffer<T, 0>(this->m_kc * this->m_mc);
+    this->m_blockB = aligned_thread_buffer<T, 1>(this->m_kc * this->m_nc);
+  }
+};
+
+template <typename T, int OrderA, int OrderB>
+void gemm_colmajor(Index rows, Index cols, Index depth, const T* A, Index lda, const T* B, Index ldb, T* C,
+                   Index ldc) {
+  PersistentBlocking<T> blocking(rows, cols, depth);
+  Eigen::internal::general_matrix_matrix_product<Index, T, OrderA, false, T, OrderB, false, Eigen::ColMajor, 1>::run(
+      rows, cols, depth, A, lda, B, ldb, C, 1, ldc, T(1), blocking, nullptr);
+}
+
+}  // namespace detail
+
+/// C [M×N, row stride ldc] = (or += with `accumulate`) op(A)·op(B), all row-major: op(A) is
+/// M×K (A stored K×M when transA), op(B) is K×N (B stored N×K when transB); lda/ldb are the
+/// stored row strides. Serial.
+template <typename T>
+void gemm(bool accumulate, Index M, Index N, Index K, const T* A, Index lda, bool transA, const T* B, Index ldb,
+          bool transB, T* C, Index ldc) {
+  if (!accumulate)
+    for (Index i = 0; i < M; ++i) std::fill_n(C + i * ldc, N, T(0));
+  if (M == 0 || N == 0 || K == 0) return;
+  // Row-major C = op(A)·op(B) is column-major Cᵀ = op(B)ᵀ·op(A)ᵀ: op(B)ᵀ is N×K, column-major
+  // with stride ldb when B is stored row-major untransposed, row-major when transposed.
+  using namespace Eigen;
+  if (!transB && !transA) detail::gemm_colmajor<T, ColMajor, ColMajor>(N, M, K, B, ldb, A, lda, C, ldc);
+  else if (!transB && transA) detail::gemm_colmajor<T, ColMajor, RowMajor>(N, M, K, B, ldb, A, lda, C, ldc);
+  else if (transB && !transA) detail::gemm_colmajor<T, RowMajor, ColMajor>(N, M, K, B, ldb, A, lda, C, ldc);
+  else detail::gemm_colmajor<T, RowMajor, RowMajor>(N, M, K, B, ldb, A, lda, C, ldc);
+}
+
+}  // namespace nn
+}  // namespace coprou
