@@ -6,10 +6,9 @@
 #
 # --parsers: only the test files of the readers of outside input and the code right behind them
 #   (test_malformed, test_safetensors, test_core, test_geometry, test_train_data, test_eval), built
-#   without the coprou tool, so the `coprou eval` CLI cases are left out. This is what .ci/run
-#   runs: the whole suite under the sanitizers (the tool, the networks, training) has not yet been
-#   timed on the 2-core CI machine against its 45-minute budget.
-# Without --parsers: every test, with the instrumented coprou tool that the CLI tests run, except
+#   without the coprou tool, so the `coprou eval` CLI cases are left out: a quick check while
+#   working on a reader.
+# Without --parsers (what .ci/run runs): every test, with the instrumented coprou tool that the CLI tests run, except
 #   example_custom_loss_installed (it builds a second project with its own flags; it tests the
 #   install rules, not memory) and torch_objective / torch_train_step (Python: nothing of ours is
 #   instrumented there).

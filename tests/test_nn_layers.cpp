@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <functional>
 #include <numeric>
 #include <vector>
@@ -18,6 +19,10 @@
 #include "coprou/testing/gradcheck.hpp"
 
 #include "vjp_check.hpp"
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 
 using namespace coprou;
 using coprou::testing::check_vjp;
@@ -298,6 +303,39 @@ TEST_CASE("automatic picks Winograd only for 3x3 stride 1 pad 1 with enough chan
   CHECK_FALSE(nn::Conv2d<float>(64, 64, 3, 1, 1).uses_winograd(4, 32, 104));
   nn::default_conv_algorithm() = nn::ConvAlgorithm::automatic;
 }
+
+#ifdef _OPENMP
+// Winograd's GEMMs are split over ξ, each serial, so 1 and 2 threads give the same bytes even at
+// the top level (where an im2col GEMM would be Eigen's parallel product).
+TEST_CASE("Winograd convolution gives the same bytes with 1 and 2 threads", "[nn][conv][winograd]") {
+  Rng rng(79);
+  nn::Conv2d<float> conv(32, 48, 3, 1, 1, true, nn::Padding::reflect);
+  for (Index i = 0; i < conv.weight.value.size(); ++i) conv.weight.value.data()[i] = float(rng.uniform(-0.1, 0.1));
+  Tensor4<float> x(3, 32, 21, 34), dy(3, 48, 21, 34);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-1, 1));
+  for (Index i = 0; i < dy.size(); ++i) dy.data()[i] = float(rng.uniform(-1, 1));
+  REQUIRE(conv.uses_winograd(3, 21, 34));
+  std::vector<std::vector<float>> runs;
+  const int saved = omp_get_max_threads();
+  for (int threads : {1, 2}) {
+    omp_set_num_threads(threads);
+    nn::zero_grad<float>(conv);
+    nn::ConvScratch<float> scratch;
+    Tensor4<float> y, dx(dims_of(x));
+    dx.setZero();
+    conv.forward(x, y, scratch);
+    conv.backward(x, dy, &dx, scratch);
+    std::vector<float> out(y.data(), y.data() + y.size());
+    out.insert(out.end(), dx.data(), dx.data() + dx.size());
+    out.insert(out.end(), conv.weight.grad.data(), conv.weight.grad.data() + conv.weight.grad.size());
+    out.insert(out.end(), conv.bias.grad.data(), conv.bias.grad.data() + conv.bias.grad.size());
+    runs.push_back(out);
+  }
+  omp_set_num_threads(saved);
+  REQUIRE(runs[0].size() == runs[1].size());
+  CHECK(std::memcmp(runs[0].data(), runs[1].data(), runs[0].size() * sizeof(float)) == 0);
+}
+#endif
 
 TEST_CASE("backward accumulates and a wrong gradient fails the check", "[nn][conv]") {
   Rng rng(3);

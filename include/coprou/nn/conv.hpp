@@ -176,11 +176,11 @@ class Conv2d {
       if (m == 1) {
         MatMap<T> Y(y.data() + b0 * out_channels * P, out_channels, P);
         if (is_pointwise()) {
-          Y.noalias() = Wm * ConstMatMap<T>(x.data() + b0 * in_channels * P, in_channels, P);
+          product(false, out_channels, P, K, Wm.data(), false, x.data() + b0 * in_channels * P, false, Y.data());
         } else {
           MatMap<T> cols = scratch.matrix(K, P);
           im2col(x, b0, 1, cols.data());
-          Y.noalias() = Wm * cols;
+          product(false, out_channels, P, K, Wm.data(), false, cols.data(), false, Y.data());
         }
         if (has_bias)
           for (Index o = 0; o < out_channels; ++o) Y.row(o).array() += bias.value(o);
@@ -189,7 +189,7 @@ class Conv2d {
       MatMap<T> cols = scratch.matrix(K, m * P);
       im2col(x, b0, m, cols.data());
       MatMap<T> Y = scratch.output(out_channels, m * P);
-      Y.noalias() = Wm * cols;
+      product(false, out_channels, m * P, K, Wm.data(), false, cols.data(), false, Y.data());
       // scatter item j's columns to y[b0 + j] (and add the bias)
       parallel_items(m * out_channels, m * out_channels * P, [&](int64_t i) {
         const Index j = i / out_channels, o = i % out_channels;
@@ -219,16 +219,16 @@ class Conv2d {
           for (Index o = 0; o < out_channels; ++o) bias.grad(o) += dY.row(o).sum();
         if (is_pointwise()) {
           ConstMatMap<T> X(x.data() + b0 * in_channels * P, in_channels, P);
-          dWm.noalias() += dY * X.transpose();
+          product(true, out_channels, K, P, dY.data(), false, X.data(), true, dWm.data());
           if (dx)
-            MatMap<T>(dx->data() + b0 * in_channels * P, in_channels, P).noalias() += Wm.transpose() * dY;
+            product(true, in_channels, P, out_channels, Wm.data(), true, dY.data(), false, dx->data() + b0 * in_channels * P);
           continue;
         }
         MatMap<T> cols = scratch.matrix(K, P);
         im2col(x, b0, 1, cols.data());
-        dWm.noalias() += dY * cols.transpose();
-        if (dx) {
-          cols.noalias() = Wm.transpose() * dY;  // the columns are spent: reuse them for dcols
+        product(true, out_channels, K, P, dY.data(), false, cols.data(), true, dWm.data());
+        if (dx) {  // the columns are spent: reuse them for dcols = Wᵀ·dY
+          product(false, K, P, out_channels, Wm.data(), true, dY.data(), false, cols.data());
           col2im_add(cols.data(), b0, 1, *dx);
         }
         continue;
@@ -244,9 +244,9 @@ class Conv2d {
         for (Index o = 0; o < out_channels; ++o) bias.grad(o) += dY.row(o).sum();
       MatMap<T> cols = scratch.matrix(K, m * P);
       im2col(x, b0, m, cols.data());
-      dWm.noalias() += dY * cols.transpose();
-      if (dx) {
-        cols.noalias() = Wm.transpose() * dY;  // the columns are spent: reuse them for dcols
+      product(true, out_channels, K, m * P, dY.data(), false, cols.data(), true, dWm.data());
+      if (dx) {  // the columns are spent: reuse them for dcols = Wᵀ·dY
+        product(false, K, m * P, out_channels, Wm.data(), true, dY.data(), false, cols.data());
         col2im_add(cols.data(), b0, m, *dx);
       }
     }

@@ -13,6 +13,7 @@
 
 #include <Eigen/Core>
 
+#include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
 
 namespace coprou {
@@ -71,6 +72,28 @@ void gemm(bool accumulate, Index M, Index N, Index K, const T* A, Index lda, boo
   else if (!transB && transA) detail::gemm_colmajor<T, ColMajor, RowMajor>(N, M, K, B, ldb, A, lda, C, ldc);
   else if (transB && !transA) detail::gemm_colmajor<T, RowMajor, ColMajor>(N, M, K, B, ldb, A, lda, C, ldc);
   else detail::gemm_colmajor<T, RowMajor, RowMajor>(N, M, K, B, ldb, A, lda, C, ldc);
+}
+
+/// The same product on contiguous row-major buffers (row strides = the stored column counts),
+/// for callers that may run at the top level: inside a running parallel region or with one
+/// thread it is gemm() (serial, persistent panels); otherwise Eigen's product expression, which
+/// splits the product over the threads (and allocates its panels each time). On one thread both
+/// compute the same bits (the same kernel and blocking).
+template <typename T>
+void product(bool accumulate, Index M, Index N, Index K, const T* A, bool transA, const T* B, bool transB, T* C) {
+  const bool serial = max_threads() == 1
+#ifdef _OPENMP
+                      || omp_in_parallel()
+#endif
+      ;
+  if (serial) return gemm(accumulate, M, N, K, A, transA ? M : K, transA, B, transB ? K : N, transB, C, N);
+  using Mat = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  Eigen::Map<const Mat> a(A, transA ? K : M, transA ? M : K), b(B, transB ? N : K, transB ? K : N);
+  Eigen::Map<Mat> c(C, M, N);
+  if (!transA && !transB) accumulate ? void(c.noalias() += a * b) : void(c.noalias() = a * b);
+  else if (transA && !transB) accumulate ? void(c.noalias() += a.transpose() * b) : void(c.noalias() = a.transpose() * b);
+  else if (!transA && transB) accumulate ? void(c.noalias() += a * b.transpose()) : void(c.noalias() = a * b.transpose());
+  else accumulate ? void(c.noalias() += a.transpose() * b.transpose()) : void(c.noalias() = a.transpose() * b.transpose());
 }
 
 }  // namespace nn

@@ -152,21 +152,21 @@ void input_transform(const Tensor4<T>& x, Index b0, Index m, bool reflect, T* V)
   parallel_items(m * C, m * C * Tt * 64, [&](int64_t i) {
     const Index j = i / C, c = i % C;
     const T* plane = x.data() + ((b0 + j) * C + c) * H * W;
-    // four padded rows, each split into even cells (padded column 2t, input column 2t − 1) and
-    // odd cells (2t + 1, input column 2t), E = TX + 1 of each
-    T* rows = thread_buffer<T, 0>(8 * E);
+    // the padded plane (rows −1 … 2·TY, beyond the padding zeros), each row split once into even
+    // cells (padded column 2t, input column 2t − 1) and odd cells (2t + 1, input column 2t),
+    // E = TX + 1 of each; tile row ty reads padded rows 2ty … 2ty + 3
+    const Index PH = 2 * TY + 2;
+    T* split = thread_buffer<T, 0>(PH * 2 * E);
+    for (Index py = 0; py < PH; ++py) {
+      T* ev = split + py * 2 * E;
+      const Index sy = padded_source(py - 1, H, reflect);
+      if (sy < 0)
+        std::fill_n(ev, 2 * E, T(0));
+      else
+        split_row(plane + sy * W, W, E, reflect, ev, ev + E);
+    }
     for (Index ty = 0; ty < TY; ++ty) {
-      for (int r = 0; r < 4; ++r) {
-        T* ev = rows + (2 * r) * E;
-        T* od = ev + E;
-        const Index sy = padded_source(2 * ty - 1 + r, H, reflect);
-        if (sy < 0) {
-          std::fill_n(ev, 2 * E, T(0));
-          continue;
-        }
-        const T* src = plane + sy * W;
-        split_row(src, W, E, reflect, ev, od);
-      }
+      const T* rows = split + 2 * ty * 2 * E;
       // Bᵀ over the rows, then over the columns: v[a][0] = e[t] − e[t+1], v[a][1] = o[t] + e[t+1],
       // v[a][2] = e[t+1] − o[t], v[a][3] = o[t] − o[t+1] with (e, o) the row combination a.
       const T *e0 = rows, *o0 = rows + E, *e1 = rows + 2 * E, *o1 = rows + 3 * E;
