@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The test suite under AddressSanitizer + UndefinedBehaviorSanitizer: a separate build folder
-# (default build-asan), -O1 -g with Eigen's own assertions on (no NDEBUG), every sanitizer error
+# (default build-asan), -O1 -g1 with Eigen's own assertions on (no NDEBUG), every sanitizer error
 # fatal (-fno-sanitize-recover=all).
 #   usage: scripts/sanitize.sh [--parsers] [build-dir]   (JOBS, COPROU_SHARED_DIR as for test.sh)
 #
@@ -28,7 +28,11 @@ JOBS="${JOBS:-$(nproc)}"
 
 bash scripts/install_deps.sh
 
-SAN="-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer"
+# -fno-sanitize=shift-base: stb_image_write's JPEG writer (Debian's header, used by
+# `coprou synth --layout nuscenes`) shifts a negative int left (stbiw__jpg_writeBits), undefined
+# before C++20 and two's-complement arithmetic on every GCC target; GCC has no per-file ignore
+# list, so only that check is off, everywhere (shifts past the width, shift-exponent, stay on).
+SAN="-fsanitize=address,undefined -fno-sanitize=shift-base -fno-sanitize-recover=all -fno-omit-frame-pointer"
 SHARED_ARG=()
 [ -n "${COPROU_SHARED_DIR:-}" ] && SHARED_ARG=("-DCOPROU_SHARED_DIR=${COPROU_SHARED_DIR}")
 PARSER_TESTS=(test_malformed test_safetensors test_core test_geometry test_train_data test_eval)
@@ -43,7 +47,8 @@ else
 fi
 
 build_start=$(date +%s)
-cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_FLAGS_DEBUG="-O1 -g" \
+# -g1: line tables only, enough for the reports' stack traces, and a faster build than -g
+cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_FLAGS_DEBUG="-O1 -g1" \
   -DCMAKE_CXX_FLAGS="$SAN" -DCMAKE_EXE_LINKER_FLAGS="$SAN" \
   -DCOPROU_BUILD_BENCHMARKS=OFF -DCOPROU_BUILD_EXAMPLES="$EXAMPLES" "${SHARED_ARG[@]}"
 cmake --build "$BUILD_DIR" -j "$JOBS" "${TARGETS[@]}"
