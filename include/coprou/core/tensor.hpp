@@ -109,4 +109,22 @@ Tensor<To, Rank> cast_tensor(const Tensor<From, Rank>& t) {
   return out;
 }
 
+/// Which per-thread scratch buffer (thread_buffer) a caller uses: buffers of different slots are
+/// distinct, so code that holds one while it calls code that takes another uses its own slot.
+enum class ThreadBufferSlot { gemm_lhs, gemm_rhs, winograd_plane, winograd_rows, winograd_weights, conv_phases, ssim };
+
+/// A per-thread buffer of at least n scalars for `slot`, aligned for Eigen's packets, grown (the
+/// old one freed first, so the peak is the new size) and never shrunk: no allocation once every
+/// size has been seen. Contents unspecified.
+template <typename T, ThreadBufferSlot slot>
+T* thread_buffer(Index n) {
+  thread_local std::vector<T, Eigen::aligned_allocator<T>> buffer;
+  if (static_cast<Index>(buffer.size()) < n) {
+    buffer.clear();
+    buffer.shrink_to_fit();
+    buffer.resize(static_cast<size_t>(n));
+  }
+  return buffer.data();
+}
+
 }  // namespace coprou

@@ -27,16 +27,6 @@ struct SsimCache {
 namespace detail {
 /// Reflection padding by one pixel: −1 → 1, n → n − 2.
 inline Index reflect_index(Index i, Index n) { return i < 0 ? -i : (i >= n ? 2 * n - 2 - i : i); }
-}  // namespace detail
-
-namespace detail {
-/// A per-thread scratch buffer of at least n scalars (grown, never shrunk).
-template <typename T>
-T* ssim_scratch(Index n) {
-  thread_local std::vector<T> buffer;
-  if (static_cast<Index>(buffer.size()) < n) buffer.resize(static_cast<size_t>(n));
-  return buffer.data();
-}
 
 /// out[q] = a[q−1] + a[q] + a[q+1] with reflection at both ends (n ≥ 2).
 template <typename T>
@@ -86,7 +76,7 @@ void ssim_forward(const Tensor4<T>& x, const Tensor4<T>& y, const SsimOptions& o
     const T* px = x.data() + bc * H * W;
     const T* py = y.data() + bc * H * W;
     // column sums of x, y, x², y², xy over rows r−1, r, r+1, then their row sums
-    T* v = detail::ssim_scratch<T>(10 * W);
+    T* v = thread_buffer<T, ThreadBufferSlot::ssim>(10 * W);
     T *vx = v, *vy = v + W, *vxx = v + 2 * W, *vyy = v + 3 * W, *vxy = v + 4 * W;
     const T *a0 = px + r0 * W, *a1 = px + r * W, *a2 = px + r2 * W;
     const T *b0 = py + r0 * W, *b1 = py + r * W, *b2 = py + r2 * W;
@@ -134,7 +124,7 @@ void ssim_backward(const Tensor4<T>& x, const Tensor4<T>& y, const SsimCache<T>&
   parallel_for(B * C, [&](int64_t bc) {
     const Index o = bc * N;
     // g: ∂/∂μx, ∂/∂μy, ∂/∂E[x²] (= ∂/∂E[y²]), ∂/∂E[xy] at each centre; t: after the row adjoint
-    T* g = detail::ssim_scratch<T>(8 * N + 4 * W);
+    T* g = thread_buffer<T, ThreadBufferSlot::ssim>(8 * N + 4 * W);
     T* t = g + 4 * N;
     T* acc = t + 4 * N;  // one row of the column adjoint, 4 moments
     for (Index i = 0; i < N; ++i) {

@@ -335,7 +335,7 @@ class Conv2d {
       T* base = cols + c * k * k * L + j * P;  // row (c, 0, 0) of item j
       // Strided kernels read every s-th cell: split each source row once into its s phases
       // (phase q holds cells q, q + s, …) so that each tap copies a contiguous run.
-      T* phases = s > 1 ? phase_buffer(s * Wq) : nullptr;
+      T* phases = s > 1 ? thread_buffer<T, ThreadBufferSlot::conv_phases>(s * Wq) : nullptr;
       for (Index ki = 0; ki < k; ++ki)
         for (Index oy = 0; oy < Ho; ++oy) {
           const Index iy = source_index(oy * s - padding + ki, H);
@@ -361,13 +361,6 @@ class Conv2d {
           }
         }
     });
-  }
-
-  // A per-thread buffer of at least n scalars (grown, never shrunk: no allocation in steady state).
-  static T* phase_buffer(Index n) {
-    thread_local std::vector<T> buffer;
-    if (static_cast<Index>(buffer.size()) < n) buffer.resize(static_cast<size_t>(n));
-    return buffer.data();
   }
 
   // The adjoint of im2col: every column entry adds into the input cell it was copied from.

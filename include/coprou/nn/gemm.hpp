@@ -20,17 +20,6 @@ namespace coprou {
 namespace nn {
 namespace detail {
 
-template <typename T, int slot>
-T* aligned_thread_buffer(Index n) {
-  thread_local std::vector<T, Eigen::aligned_allocator<T>> buffer;
-  if (static_cast<Index>(buffer.size()) < n) {
-    buffer.clear();
-    buffer.shrink_to_fit();  // free first: the peak is the new size, not old + new
-    buffer.resize(static_cast<size_t>(n));
-  }
-  return buffer.data();
-}
-
 // Eigen's blocking sizes for a (rows × depth)·(depth × cols) column-major product on one thread,
 // with the panels in this thread's persistent buffers.
 template <typename T>
@@ -41,8 +30,8 @@ class PersistentBlocking : public Eigen::internal::level3_blocking<T, T> {
     this->m_nc = cols;
     this->m_kc = depth;
     Eigen::internal::computeProductBlockingSizes<T, T, 1, Index>(this->m_kc, this->m_mc, this->m_nc, Index(1));
-    this->m_blockA = aligned_thread_buffer<T, 0>(this->m_kc * this->m_mc);
-    this->m_blockB = aligned_thread_buffer<T, 1>(this->m_kc * this->m_nc);
+    this->m_blockA = thread_buffer<T, ThreadBufferSlot::gemm_lhs>(this->m_kc * this->m_mc);
+    this->m_blockB = thread_buffer<T, ThreadBufferSlot::gemm_rhs>(this->m_kc * this->m_nc);
   }
 };
 

@@ -40,15 +40,6 @@ struct Tiling {
   Index tiles() const { return TY * TX; }
 };
 
-/// A per-thread buffer of at least n scalars, grown and never shrunk (no allocation once every
-/// size has been seen). `slot` tells apart the buffers one thread needs at the same time.
-template <typename T, int slot>
-T* thread_buffer(Index n) {
-  thread_local std::vector<T> buffer;
-  if (static_cast<Index>(buffer.size()) < n) buffer.resize(static_cast<size_t>(n));
-  return buffer.data();
-}
-
 /// U[ξ][o][c] = (G·w[o][c]·Gᵀ)[ξ] for w [Cout, Cin, 3, 3]. Vectorised over c: w[o] is first
 /// turned into 9 rows of Cin, and each U[ξ][o] row is written as one contiguous run (writing the
 /// 16 values of one (o, c) at once strides by Cout·Cin, which at 512×512 hits one cache set).
@@ -57,7 +48,7 @@ void transform_weights(const T* w, Index Cout, Index Cin, T* U) {
   const Index OC = Cout * Cin;
   parallel_items(Cout, OC * 60, [&](int64_t o) {
     const T h = T(0.5);
-    T* g = thread_buffer<T, 2>(21 * Cin);  // g[k][c] (9 rows), then t = G·g (12 rows)
+    T* g = thread_buffer<T, ThreadBufferSlot::winograd_weights>(21 * Cin);  // g[k][c] (9 rows), then t = G·g (12 rows)
     T* t = g + 9 * Cin;
     const T* wo = w + o * Cin * 9;
     for (Index c = 0; c < Cin; ++c)
@@ -91,7 +82,7 @@ void weight_gradient_add(const T* dU, Index Cout, Index Cin, T* dw) {
   const Index OC = Cout * Cin;
   parallel_items(Cout, OC * 60, [&](int64_t o) {
     const T h = T(0.5);
-    T* z = thread_buffer<T, 2>(21 * Cin);  // z = dU·G (12 rows: [a][k]), then g[k][c] (9 rows)
+    T* z = thread_buffer<T, ThreadBufferSlot::winograd_weights>(21 * Cin);  // z = dU·G (12 rows: [a][k]), then g[k][c] (9 rows)
     T* g = z + 12 * Cin;
     for (int a = 0; a < 4; ++a) {
       const T* u0 = dU + (4 * a) * OC + o * Cin;
@@ -156,7 +147,7 @@ void input_transform(const Tensor4<T>& x, Index b0, Index m, bool reflect, T* V)
     // cells (padded column 2t, input column 2t − 1) and odd cells (2t + 1, input column 2t),
     // E = TX + 1 of each; tile row ty reads padded rows 2ty … 2ty + 3
     const Index PH = 2 * TY + 2;
-    T* split = thread_buffer<T, 0>(PH * 2 * E);
+    T* split = thread_buffer<T, ThreadBufferSlot::winograd_plane>(PH * 2 * E);
     for (Index py = 0; py < PH; ++py) {
       T* ev = split + py * 2 * E;
       const Index sy = padded_source(py - 1, H, reflect);
@@ -202,7 +193,7 @@ void output_transform(const T* M, Index b0, Index m, const T* bias, Tensor4<T>& 
     const Index j = i / Cout, o = i % Cout;
     T* plane = y.data() + ((b0 + j) * Cout + o) * H * W;
     const T add = bias ? bias[o] : T(0);
-    T* rows = thread_buffer<T, 1>(4 * TX);  // output rows 0/1, even/odd columns
+    T* rows = thread_buffer<T, ThreadBufferSlot::winograd_rows>(4 * TX);  // output rows 0/1, even/odd columns
     const Index S = Cout * Ts;
     for (Index ty = 0; ty < TY; ++ty) {
       const T* p = M + o * Ts + j * Tt + ty * TX;
@@ -244,7 +235,7 @@ void output_adjoint(const Tensor4<T>& dy, Index b0, Index m, T* dM) {
   parallel_items(m * Cout, m * Cout * Tt * 40, [&](int64_t i) {
     const Index j = i / Cout, o = i % Cout;
     const T* plane = dy.data() + ((b0 + j) * Cout + o) * H * W;
-    T* rows = thread_buffer<T, 1>(4 * TX);
+    T* rows = thread_buffer<T, ThreadBufferSlot::winograd_rows>(4 * TX);
     const Index S = Cout * Ts;
     for (Index ty = 0; ty < TY; ++ty) {
       for (int r = 0; r < 2; ++r) {
@@ -292,7 +283,7 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
     const Index j = i / C, c = i % C;
     T* plane = dx.data() + ((b0 + j) * C + c) * H * W;
     // the padded plane's gradient, each row split into even and odd cells as in input_transform
-    T* pad = thread_buffer<T, 0>(PH * 2 * E + 16 * TX);
+    T* pad = thread_buffer<T, ThreadBufferSlot::winograd_plane>(PH * 2 * E + 16 * TX);
     T* dd = pad + PH * 2 * E;  // dd[r][s][t] of one tile row
     std::fill_n(pad, PH * 2 * E, T(0));
     const Index S = C * Ts;
