@@ -176,11 +176,13 @@ int posenet_train(int argc, char** argv) {
 }
 
 int loss(int argc, char** argv) {
-  const auto a = parse(argc, argv, {"batch", "width", "height", "preset", "scales", "repeats", "threads", "inputs"});
+  const auto a =
+      parse(argc, argv, {"batch", "width", "height", "preset", "scales", "repeats", "threads", "inputs", "fused"});
   long B = get(a, "batch", 4), W = get(a, "width", 416), H = get(a, "height", 128);
   const int threads = set_threads(get(a, "threads", 2));
   LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-official");
   cfg.scales = static_cast<int>(get(a, "scales", 1));
+  cfg.fused = !a.count("fused") || a.at("fused") != "0";
   Tensor4<float> tgt, depth, sigma, d_depth, d_sigma;
   std::vector<Tensor4<float>> ref(2), ref_depth(2), ref_sigma(2), d_ref_depth(2), d_ref_sigma(2);
   std::vector<Tensor2<float>> pose(2), pose_inv(2), d_pose(2), d_pose_inv(2);
@@ -258,7 +260,8 @@ int loss(int argc, char** argv) {
     objective.forward(in);
     objective.backward(g);
   });
-  report("loss-" + cfg.preset + (cfg.scales > 1 ? "-s" + std::to_string(cfg.scales) : ""), B, W, H, threads, ms);
+  report("loss-" + cfg.preset + (cfg.scales > 1 ? "-s" + std::to_string(cfg.scales) : ""), B, W, H, threads, ms,
+         {{"fused", cfg.fused}});
   return 0;
 }
 
@@ -460,6 +463,7 @@ int main(int argc, char** argv) {
       "usage: coprou-bench posenet-infer [--width 832 --height 256] [--repeats 10] [--threads 2]\n"
       "       coprou-bench posenet-train [--batch 4 --width 416 --height 128] [--repeats 5] [--threads 2]\n"
       "       coprou-bench loss [--batch 4 --width 416 --height 128] [--preset coprou-official] [--scales 1]\n"
+      "                         [--fused 1|0]\n"
       "                         [--inputs DIR] [--repeats 5] [--threads 2]\n"
       "       coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]\n"
       "                               [--preset coprou-paper] [--scales 3] [--repeats 5] [--threads 2]\n"

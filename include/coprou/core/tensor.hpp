@@ -14,6 +14,14 @@
 
 #include "coprou/core/error.hpp"
 
+/// Forces the small per-pixel helpers of the loss kernels inline (GCC and Clang otherwise leave
+/// some out of line in the fused kernel's long row loops, and their calls dominate).
+#if defined(__GNUC__)
+#define COPROU_INLINE inline __attribute__((always_inline))
+#else
+#define COPROU_INLINE inline
+#endif
+
 namespace coprou {
 
 using Index = Eigen::Index;
@@ -111,7 +119,8 @@ Tensor<To, Rank> cast_tensor(const Tensor<From, Rank>& t) {
 
 /// Which per-thread scratch buffer (thread_buffer) a caller uses: buffers of different slots are
 /// distinct, so code that holds one while it calls code that takes another uses its own slot.
-enum class ThreadBufferSlot { gemm_lhs, gemm_rhs, winograd_plane, winograd_rows, winograd_weights, conv_phases, ssim };
+enum class ThreadBufferSlot { gemm_lhs, gemm_rhs, winograd_plane, winograd_rows, winograd_weights, conv_phases, ssim,
+                              fused_loss, smoothness };
 
 /// A per-thread buffer of at least n scalars for `slot`, aligned for Eigen's packets, grown (the
 /// old one freed first, so the peak is the new size) and never shrunk: no allocation once every

@@ -61,6 +61,99 @@ struct WarpCache {
   mutable std::vector<double> row_partials;
 };
 
+namespace detail {
+/// One pixel of the warp: where (x, y) with target depth D lands in the reference image.
+template <typename T>
+struct WarpPixel {
+  Vec3<T> Xr;     ///< X' = R X + t
+  T px, py, Z;    ///< sampling position in pixels, the clamped projected depth
+  bool valid, clamped;
+};
+template <typename T>
+COPROU_INLINE WarpPixel<T> warp_pixel(const WarpCache<T>& cache, Index b, T D, Index x, Index y) {
+  const Mat3<T>& Kb = cache.K[b];
+  const RigidTransform<T>& P = cache.pose[b];
+  const T min_depth = static_cast<T>(cache.opts.min_depth);
+  const T Wm1 = T(cache.W - 1), Hm1 = T(cache.H - 1);
+  WarpPixel<T> w;
+  const Vec3<T> X = D * (cache.K_inv[b] * Vec3<T>(T(x), T(y), T(1)));
+  w.Xr = P.R * X + P.t;
+  const Vec3<T> abc = Kb * w.Xr;
+  w.clamped = !(abc.z() >= min_depth);
+  w.Z = w.clamped ? min_depth : abc.z();
+  const T u = abc.x() / w.Z, v = abc.y() / w.Z;
+  if (cache.opts.sampling == Sampling::official) {
+    T un = T(2) * u / Wm1 - T(1), vn = T(2) * v / Hm1 - T(1);
+    if (!(std::abs(un) <= T(1))) un = T(2);  // NaN is replaced as well
+    if (!(std::abs(vn) <= T(1))) vn = T(2);
+    w.valid = un != T(2) && vn != T(2);
+    w.px = ((un + T(1)) * T(cache.W) - T(1)) / T(2);
+    w.py = ((vn + T(1)) * T(cache.H) - T(1)) / T(2);
+  } else {
+    w.valid = u >= T(0) && u <= Wm1 && v >= T(0) && v <= Hm1;
+    w.px = u;
+    w.py = v;
+  }
+  return w;
+}
+
+/// Backward of one pixel of the warp: from the gradients of its sampling position (gix, giy) and
+/// computed depth (gZ) to its target depth (added to *d_depth) and the pose (added to
+/// partial[0..5]: translation, then rotation parameters); either destination may be null.
+template <typename T>
+COPROU_INLINE void warp_pixel_backward(const WarpCache<T>& cache, Index b, const Vec3<T>& Xr, T Z, bool clamped, T D, Index x, Index y,
+                         T gix, T giy, T gZ, T* d_depth, double* partial) {
+  const Mat3<T>& Kb = cache.K[b];
+  const RigidTransform<T>& P = cache.pose[b];
+  // ∂ix/∂u: W/(W−1) in `official` (ix = u·W/(W−1) − ½), 1 in `exact`.
+  const bool official = cache.opts.sampling == Sampling::official;
+  const T sx = official ? T(cache.W) / T(cache.W - 1) : T(1), sy = official ? T(cache.H) / T(cache.H - 1) : T(1);
+  const Vec3<T> abc = Kb * Xr;
+  // u = a/Z, v = b/Z: ∂u/∂X' = K₀/Z − a/Z²·∂Z/∂X', ∂Z/∂X' = K₂ (0 when clamped).
+  const Eigen::Matrix<T, 1, 3> dZ = clamped ? Eigen::Matrix<T, 1, 3>::Zero() : Eigen::Matrix<T, 1, 3>(Kb.row(2));
+  const Eigen::Matrix<T, 1, 3> du = Kb.row(0) / Z - (abc.x() / (Z * Z)) * dZ;
+  const Eigen::Matrix<T, 1, 3> dv = Kb.row(1) / Z - (abc.y() / (Z * Z)) * dZ;
+  const Eigen::Matrix<T, 1, 3> gX = (gix * sx) * du + (giy * sy) * dv + gZ * dZ;  // ∂L/∂X'
+  const Vec3<T> ray = cache.K_inv[b] * Vec3<T>(T(x), T(y), T(1));
+  if (d_depth) *d_depth += gX.dot(P.R * ray);  // X' = R(D·ray) + t
+  if (partial) {
+    const Vec3<T> X = D * ray;
+    for (int k = 0; k < 3; ++k) partial[k] += static_cast<double>(gX(k));
+    for (int k = 0; k < 3; ++k) partial[3 + k] += static_cast<double>(gX.dot(P.dR[k] * X));
+  }
+}
+
+/// d_pose[b] += Σ_y partials[b·H + y][0..5], summed in row order (fixed: thread-count independent).
+template <typename T>
+void add_row_partials(const std::vector<double>& partials, Index B, Index H, Tensor2<T>& d_pose) {
+  check_shape<T, 2>(d_pose, {B, 6}, "d_pose");
+  for (Index b = 0; b < B; ++b) {
+    double acc[6] = {0, 0, 0, 0, 0, 0};
+    for (Index y = 0; y < H; ++y)
+      for (int k = 0; k < 6; ++k) acc[k] += partials[static_cast<size_t>(b * H + y) * 6 + k];
+    for (int k = 0; k < 6; ++k) d_pose(b, k) += static_cast<T>(acc[k]);
+  }
+}
+
+/// Sets the cache's per-batch pose, K and K⁻¹ (and its options and size).
+template <typename T>
+void warp_setup(const Tensor2<T>& pose, const Tensor3<T>& K, const WarpOptions& opts, Index B, Index H, Index W,
+                WarpCache<T>& cache) {
+  cache.opts = opts;
+  cache.B = B;
+  cache.H = H;
+  cache.W = W;
+  cache.pose.resize(B);
+  cache.K.resize(B);
+  cache.K_inv.resize(B);
+  for (Index b = 0; b < B; ++b) {
+    cache.pose[b] = pose_vec2mat<T>(&pose(b, 0), opts.rotation);
+    cache.K[b] = intrinsics_at(K, b);
+    cache.K_inv[b] = invert_intrinsics(cache.K[b]);
+  }
+}
+}  // namespace detail
+
 /// Fills `cache` from the target depth [B,1,H,W], pose vectors [B,6] and intrinsics [B,3,3].
 template <typename T>
 void warp_forward(const Tensor4<T>& tgt_depth, const Tensor2<T>& pose, const Tensor3<T>& K, const WarpOptions& opts,
@@ -70,10 +163,7 @@ void warp_forward(const Tensor4<T>& tgt_depth, const Tensor2<T>& pose, const Ten
   check_shape<T, 2>(pose, {B, 6}, "pose");
   check_shape<T, 3>(K, {B, 3, 3}, "intrinsics");
   check(H >= 2 && W >= 2, "warp: images must be at least 2x2, got ", H, "x", W);
-  cache.opts = opts;
-  cache.B = B;
-  cache.H = H;
-  cache.W = W;
+  detail::warp_setup(pose, K, opts, B, H, W, cache);
   const std::array<Index, 3> d3{B, H, W};
   ensure_shape(cache.ix, d3);
   ensure_shape(cache.iy, d3);
@@ -85,55 +175,22 @@ void warp_forward(const Tensor4<T>& tgt_depth, const Tensor2<T>& pose, const Ten
   ensure_shape(cache.y0, d3);
   ensure_shape(cache.wx, d3);
   ensure_shape(cache.wy, d3);
-  cache.pose.resize(B);
-  cache.K.resize(B);
-  cache.K_inv.resize(B);
-  for (Index b = 0; b < B; ++b) {
-    cache.pose[b] = pose_vec2mat<T>(&pose(b, 0), opts.rotation);
-    cache.K[b] = intrinsics_at(K, b);
-    cache.K_inv[b] = invert_intrinsics(cache.K[b]);
-  }
-  const T min_depth = static_cast<T>(opts.min_depth);
-  const T Wm1 = T(W - 1), Hm1 = T(H - 1);
   parallel_for(B * H, [&](int64_t row) {
     const Index b = row / H, y = row % H;
-    const Mat3<T>& Kb = cache.K[b];
-    const Mat3<T>& Ki = cache.K_inv[b];
-    const RigidTransform<T>& P = cache.pose[b];
     for (Index x = 0; x < W; ++x) {
-      const T D = tgt_depth(b, 0, y, x);
-      const Vec3<T> X = D * (Ki * Vec3<T>(T(x), T(y), T(1)));
-      const Vec3<T> Xr = P.R * X + P.t;
-      const Vec3<T> abc = Kb * Xr;
-      const bool clamped = !(abc.z() >= min_depth);
-      const T Z = clamped ? min_depth : abc.z();
-      const T u = abc.x() / Z, v = abc.y() / Z;
-      T px, py;
-      bool valid;
-      if (opts.sampling == Sampling::official) {
-        T un = T(2) * u / Wm1 - T(1), vn = T(2) * v / Hm1 - T(1);
-        if (!(std::abs(un) <= T(1))) un = T(2);  // NaN is replaced as well
-        if (!(std::abs(vn) <= T(1))) vn = T(2);
-        valid = un != T(2) && vn != T(2);
-        px = ((un + T(1)) * T(W) - T(1)) / T(2);
-        py = ((vn + T(1)) * T(H) - T(1)) / T(2);
-      } else {
-        valid = u >= T(0) && u <= Wm1 && v >= T(0) && v <= Hm1;
-        px = u;
-        py = v;
-      }
-      cache.ix(b, y, x) = px;
-      cache.iy(b, y, x) = py;
-      cache.valid(b, y, x) = valid ? T(1) : T(0);
-      cache.computed_depth(b, y, x) = Z;
-      for (int k = 0; k < 3; ++k) cache.X_ref(b, y, x, k) = Xr(k);
-      cache.z_clamped(b, y, x) = clamped ? 1 : 0;
-      if (valid) {
-        const T fx = std::floor(px), fy = std::floor(py);
+      const auto w = detail::warp_pixel(cache, b, tgt_depth(b, 0, y, x), x, y);
+      cache.ix(b, y, x) = w.px;
+      cache.iy(b, y, x) = w.py;
+      cache.valid(b, y, x) = w.valid ? T(1) : T(0);
+      cache.computed_depth(b, y, x) = w.Z;
+      for (int k = 0; k < 3; ++k) cache.X_ref(b, y, x, k) = w.Xr(k);
+      cache.z_clamped(b, y, x) = w.clamped ? 1 : 0;
+      if (w.valid) {
+        const T fx = std::floor(w.px), fy = std::floor(w.py);
         cache.x0(b, y, x) = static_cast<int32_t>(fx);
         cache.y0(b, y, x) = static_cast<int32_t>(fy);
-        cache.wx(b, y, x) = px - fx;
-        cache.wy(b, y, x) = py - fy;
+        cache.wx(b, y, x) = w.px - fx;
+        cache.wy(b, y, x) = w.py - fy;
       } else {
         cache.x0(b, y, x) = cache.y0(b, y, x) = -2;
         cache.wx(b, y, x) = cache.wy(b, y, x) = T(0);
@@ -149,9 +206,31 @@ struct BilinearCell {
   T v00, v01, v10, v11;  // (y0, x0), (y0, x0+1), (y0+1, x0), (y0+1, x0+1)
 };
 template <typename T>
-BilinearCell<T> bilinear_cell(const T* plane, Index H, Index W, int32_t x0, int32_t y0) {
+COPROU_INLINE BilinearCell<T> bilinear_cell(const T* plane, Index H, Index W, int32_t x0, int32_t y0) {
   auto tap = [&](Index yy, Index xx) { return yy >= 0 && yy < H && xx >= 0 && xx < W ? plane[yy * W + xx] : T(0); };
   return {tap(y0, x0), tap(y0, x0 + 1), tap(y0 + 1, x0), tap(y0 + 1, x0 + 1)};
+}
+/// The bilinear blend of a cell with weights wx (of x0+1) and wy (of y0+1).
+template <typename T>
+COPROU_INLINE T bilinear_value(const BilinearCell<T>& v, T wx, T wy) {
+  return (T(1) - wy) * ((T(1) - wx) * v.v00 + wx * v.v01) + wy * ((T(1) - wx) * v.v10 + wx * v.v11);
+}
+/// gx, gy += go · ∂(bilinear_value)/∂(x, y) within the cell.
+template <typename T>
+COPROU_INLINE void bilinear_position_grad(const BilinearCell<T>& v, T wx, T wy, T go, T& gx, T& gy) {
+  gx += go * ((T(1) - wy) * (v.v01 - v.v00) + wy * (v.v11 - v.v10));
+  gy += go * ((T(1) - wx) * (v.v10 - v.v00) + wx * (v.v11 - v.v01));
+}
+/// The adjoint of bilinear_value on one H×W plane: go spread over the in-image taps of the cell.
+template <typename T>
+COPROU_INLINE void bilinear_scatter(T* g, Index H, Index W, int32_t x0, int32_t y0, T wx, T wy, T go) {
+  auto add = [&](Index yy, Index xx, T w) {
+    if (yy >= 0 && yy < H && xx >= 0 && xx < W) g[yy * W + xx] += w * go;
+  };
+  add(y0, x0, (T(1) - wy) * (T(1) - wx));
+  add(y0, x0 + 1, (T(1) - wy) * wx);
+  add(y0 + 1, x0, wy * (T(1) - wx));
+  add(y0 + 1, x0 + 1, wy * wx);
 }
 }  // namespace detail
 
@@ -173,7 +252,7 @@ void sample_forward(const Tensor4<T>& src, const WarpCache<T>& cache, Tensor4<T>
       const T wx = cache.wx(b, y, x), wy = cache.wy(b, y, x);
       for (Index c = 0; c < C; ++c) {
         const auto v = detail::bilinear_cell(&src(b, c, 0, 0), H, W, x0, y0);
-        out(b, c, y, x) = (T(1) - wy) * ((T(1) - wx) * v.v00 + wx * v.v01) + wy * ((T(1) - wx) * v.v10 + wx * v.v11);
+        out(b, c, y, x) = detail::bilinear_value(v, wx, wy);
       }
     }
   });
@@ -196,16 +275,8 @@ void sample_backward(const Tensor4<T>& src, const WarpCache<T>& cache, const Ten
       for (Index y = 0; y < H; ++y)
         for (Index x = 0; x < W; ++x) {
           if (cache.valid(b, y, x) == T(0)) continue;
-          const T go = d_out(b, c, y, x);
-          const int32_t x0 = cache.x0(b, y, x), y0 = cache.y0(b, y, x);
-          const T wx = cache.wx(b, y, x), wy = cache.wy(b, y, x);
-          auto add = [&](Index yy, Index xx, T w) {
-            if (yy >= 0 && yy < H && xx >= 0 && xx < W) g[yy * W + xx] += w * go;
-          };
-          add(y0, x0, (T(1) - wy) * (T(1) - wx));
-          add(y0, x0 + 1, (T(1) - wy) * wx);
-          add(y0 + 1, x0, wy * (T(1) - wx));
-          add(y0 + 1, x0 + 1, wy * wx);
+          detail::bilinear_scatter(g, H, W, cache.x0(b, y, x), cache.y0(b, y, x), cache.wx(b, y, x), cache.wy(b, y, x),
+                                   d_out(b, c, y, x));
         }
     });
   }
@@ -218,11 +289,8 @@ void sample_backward(const Tensor4<T>& src, const WarpCache<T>& cache, const Ten
         const T wx = cache.wx(b, y, x), wy = cache.wy(b, y, x);
         T gx = 0, gy = 0;
         for (Index c = 0; c < C; ++c) {
-          const auto v = detail::bilinear_cell(&src(b, c, 0, 0), H, W, x0, y0);
-          const T go = d_out(b, c, y, x);
-          // forward: out = (1−wy)((1−wx)v00 + wx v01) + wy((1−wx)v10 + wx v11)
-          gx += go * ((T(1) - wy) * (v.v01 - v.v00) + wy * (v.v11 - v.v10));
-          gy += go * ((T(1) - wx) * (v.v10 - v.v00) + wx * (v.v11 - v.v01));
+          detail::bilinear_position_grad(detail::bilinear_cell(&src(b, c, 0, 0), H, W, x0, y0), wx, wy, d_out(b, c, y, x),
+                                         gx, gy);
         }
         if (d_ix) (*d_ix)(b, y, x) += gx;
         if (d_iy) (*d_iy)(b, y, x) += gy;
@@ -239,15 +307,9 @@ template <typename T>
 void warp_backward(const Tensor4<T>& tgt_depth, const WarpCache<T>& cache, const Tensor3<T>* d_ix, const Tensor3<T>* d_iy,
                    const Tensor3<T>* d_Z, Tensor4<T>* d_depth, Tensor2<T>* d_pose) {
   const Index B = cache.B, H = cache.H, W = cache.W;
-  const bool official = cache.opts.sampling == Sampling::official;
-  // ∂ix/∂u: W/(W−1) in `official` (ix = u·W/(W−1) − ½), 1 in `exact`.
-  const T sx = official ? T(W) / T(W - 1) : T(1), sy = official ? T(H) / T(H - 1) : T(1);
   cache.row_partials.assign(static_cast<size_t>(B * H * 6), 0.0);
   parallel_for(B * H, [&](int64_t row) {
     const Index b = row / H, y = row % H;
-    const Mat3<T>& Kb = cache.K[b];
-    const Mat3<T>& Ki = cache.K_inv[b];
-    const RigidTransform<T>& P = cache.pose[b];
     double* partial = &cache.row_partials[static_cast<size_t>(row) * 6];
     for (Index x = 0; x < W; ++x) {
       const bool valid = cache.valid(b, y, x) != T(0);
@@ -256,32 +318,12 @@ void warp_backward(const Tensor4<T>& tgt_depth, const WarpCache<T>& cache, const
       const T gZ = d_Z ? (*d_Z)(b, y, x) : T(0);
       if (gix == T(0) && giy == T(0) && gZ == T(0)) continue;
       const Vec3<T> Xr(cache.X_ref(b, y, x, 0), cache.X_ref(b, y, x, 1), cache.X_ref(b, y, x, 2));
-      const Vec3<T> abc = Kb * Xr;
-      const T Z = cache.computed_depth(b, y, x);
-      const bool clamped = cache.z_clamped(b, y, x) != 0;
-      // u = a/Z, v = b/Z: ∂u/∂X' = K₀/Z − a/Z²·∂Z/∂X', ∂Z/∂X' = K₂ (0 when clamped).
-      const Eigen::Matrix<T, 1, 3> dZ = clamped ? Eigen::Matrix<T, 1, 3>::Zero() : Eigen::Matrix<T, 1, 3>(Kb.row(2));
-      const Eigen::Matrix<T, 1, 3> du = Kb.row(0) / Z - (abc.x() / (Z * Z)) * dZ;
-      const Eigen::Matrix<T, 1, 3> dv = Kb.row(1) / Z - (abc.y() / (Z * Z)) * dZ;
-      const Eigen::Matrix<T, 1, 3> gX = (gix * sx) * du + (giy * sy) * dv + gZ * dZ;  // ∂L/∂X'
-      const Vec3<T> ray = Ki * Vec3<T>(T(x), T(y), T(1));
-      if (d_depth) (*d_depth)(b, 0, y, x) += gX.dot(P.R * ray);  // X' = R(D·ray) + t
-      if (d_pose) {
-        const Vec3<T> X = tgt_depth(b, 0, y, x) * ray;
-        for (int k = 0; k < 3; ++k) partial[k] += static_cast<double>(gX(k));
-        for (int k = 0; k < 3; ++k) partial[3 + k] += static_cast<double>(gX.dot(P.dR[k] * X));
-      }
+      detail::warp_pixel_backward(cache, b, Xr, cache.computed_depth(b, y, x), cache.z_clamped(b, y, x) != 0,
+                                  tgt_depth(b, 0, y, x), x, y, gix, giy, gZ, d_depth ? &(*d_depth)(b, 0, y, x) : nullptr,
+                                  d_pose ? partial : nullptr);
     }
   });
-  if (d_pose) {
-    check_shape<T, 2>(*d_pose, {B, 6}, "d_pose");
-    for (Index b = 0; b < B; ++b) {
-      double acc[6] = {0, 0, 0, 0, 0, 0};
-      for (Index y = 0; y < H; ++y)
-        for (int k = 0; k < 6; ++k) acc[k] += cache.row_partials[static_cast<size_t>(b * H + y) * 6 + k];
-      for (int k = 0; k < 6; ++k) (*d_pose)(b, k) += static_cast<T>(acc[k]);
-    }
-  }
+  if (d_pose) detail::add_row_partials(cache.row_partials, B, H, *d_pose);
 }
 
 }  // namespace coprou

@@ -60,6 +60,10 @@ struct LossConfig {
   double w_photo = 1.0, w_geo = 0.6, w_smooth = 0.1;
   double smooth_eps = 1e-7;
   int scales = 1;  ///< pyramid levels: the objective at 1, ½, ¼ … resolution, averaged (loss/pyramid.hpp)
+  /// Each pairwise term in row passes of one fused kernel (loss/fused.hpp) instead of op by op
+  /// (loss/pairwise.hpp, the reference the fused kernel is tested against). The same function;
+  /// the op-by-op path still runs where its intermediate maps are needed (user terms, freeze()).
+  bool fused = true;
 
   static std::vector<std::string> preset_names() {
     return {"coprou-official", "coprou-paper", "single-uncertainty", "sc-depth"};
@@ -97,7 +101,7 @@ struct LossConfig {
   /// Sets one switch by name (the tool's options and the trainer's config use the same keys):
   /// sampling, rotation, uncertainty, geometry_weighting, self_mask, auto_mask, clamp_l1,
   /// with_ssim, masked_mean, fraction_threshold, count_threshold, alpha, ssim_c1, ssim_c2,
-  /// w_photo, w_geo, w_smooth, min_depth, scales, sigma_eff_min.
+  /// w_photo, w_geo, w_smooth, min_depth, scales, sigma_eff_min, fused.
   void set(const std::string& key, const std::string& value) {
     auto number = [&](double& dst) { dst = parse_number(value, "loss option " + key); };
     auto boolean = [&](bool& dst) {
@@ -124,6 +128,8 @@ struct LossConfig {
       boolean(clamp_l1);
     else if (key == "with_ssim")
       boolean(with_ssim);
+    else if (key == "fused")
+      boolean(fused);
     else if (key == "masked_mean")
       masked_mean.rule = parse_masked_mean_rule(value);
     else if (key == "fraction_threshold")
@@ -159,7 +165,7 @@ struct LossConfig {
     return {
         "sampling",  "rotation",    "uncertainty",        "geometry_weighting", "self_mask", "auto_mask", "clamp_l1",
         "with_ssim", "masked_mean", "fraction_threshold", "count_threshold",    "alpha",     "ssim_c1",   "ssim_c2",
-        "w_photo",   "w_geo",       "w_smooth",           "min_depth",          "scales",    "sigma_eff_min"};
+        "w_photo",   "w_geo",       "w_smooth",           "min_depth",          "scales",    "sigma_eff_min", "fused"};
   }
 };
 

@@ -4,11 +4,47 @@
 #pragma once
 
 #include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <type_traits>
 
 #include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
 
 namespace coprou {
+
+namespace detail {
+/// v where keep, else +0, by masking the bits: unlike a select, GCC cannot sink the arithmetic
+/// behind v into a branch, so loops calling this still vectorise.
+template <typename T>
+COPROU_INLINE T keep_if(bool keep, T v) {
+  using U = std::conditional_t<sizeof(T) == 8, uint64_t, uint32_t>;
+  U bits;
+  std::memcpy(&bits, &v, sizeof(T));
+  bits &= keep ? ~U(0) : U(0);
+  std::memcpy(&v, &bits, sizeof(T));
+  return v;
+}
+
+template <typename T>
+COPROU_INLINE T geometry_diff(T Z, T Dw) {
+  const T q = std::abs(Z - Dw) / (Z + Dw);
+  return q < T(0) ? T(0) : (q > T(1) ? T(1) : q);
+}
+/// dZ, dDw += g · ∂diff/∂(Z, D̃); nothing where the clamp holds (or the ratio is NaN).
+template <typename T>
+COPROU_INLINE void geometry_diff_grad(T Z, T Dw, T g, T& dZ, T& dDw) {
+  const T s = Z + Dw, e = Z - Dw;
+  const T q = std::abs(e) / s;
+  const bool inside = (q >= T(0)) & (q <= T(1));  // &, not &&: branch-free, so the fused kernel vectorises
+  // forward: q = |Z − D̃|/(Z + D̃) → ∂q/∂Z = (sign(e)·s − |e|)/s², ∂q/∂D̃ = (−sign(e)·s − |e|)/s²
+  const T sign = e > T(0) ? T(1) : (e < T(0) ? T(-1) : T(0));
+  const T s2 = s * s;
+  const T gz = g * (sign * s - std::abs(e)) / s2, gd = g * (-sign * s - std::abs(e)) / s2;
+  dZ += keep_if(inside, gz);
+  dDw += keep_if(inside, gd);
+}
+}  // namespace detail
 
 template <typename T>
 void geometry_diff_forward(const Tensor3<T>& computed_depth, const Tensor4<T>& warped_depth, Tensor4<T>& diff) {
@@ -17,9 +53,7 @@ void geometry_diff_forward(const Tensor3<T>& computed_depth, const Tensor4<T>& w
   ensure_shape(diff, std::array<Index, 4>{B, 1, H, W});
   parallel_range(diff.size(), [&](Index i0, Index i1) {
     for (Index i = i0; i < i1; ++i) {
-      const T Z = computed_depth.data()[i], Dw = warped_depth.data()[i];
-      const T q = std::abs(Z - Dw) / (Z + Dw);
-      diff.data()[i] = q < T(0) ? T(0) : (q > T(1) ? T(1) : q);
+      diff.data()[i] = detail::geometry_diff(computed_depth.data()[i], warped_depth.data()[i]);
     }
   });
 }
@@ -32,15 +66,10 @@ void geometry_diff_backward(const Tensor3<T>& computed_depth, const Tensor4<T>& 
     for (Index i = i0; i < i1; ++i) {
       const T g = d_diff.data()[i];
       if (g == T(0)) continue;
-      const T Z = computed_depth.data()[i], Dw = warped_depth.data()[i];
-      const T s = Z + Dw, e = Z - Dw;
-      const T q = std::abs(e) / s;
-      if (!(q >= T(0) && q <= T(1))) continue;
-      // forward: q = |Z − D̃|/(Z + D̃) → ∂q/∂Z = (sign(e)·s − |e|)/s², ∂q/∂D̃ = (−sign(e)·s − |e|)/s²
-      const T sign = e > T(0) ? T(1) : (e < T(0) ? T(-1) : T(0));
-      const T s2 = s * s;
-      if (d_computed_depth) d_computed_depth->data()[i] += g * (sign * s - std::abs(e)) / s2;
-      if (d_warped_depth) d_warped_depth->data()[i] += g * (-sign * s - std::abs(e)) / s2;
+      T dZ = 0, dDw = 0;
+      detail::geometry_diff_grad(computed_depth.data()[i], warped_depth.data()[i], g, dZ, dDw);
+      if (d_computed_depth) d_computed_depth->data()[i] += dZ;
+      if (d_warped_depth) d_warped_depth->data()[i] += dDw;
     }
   });
 }

@@ -61,27 +61,15 @@ void auto_mask_forward(bool enabled, const Tensor4<T>& tgt, const Tensor4<T>& re
   });
 }
 
-/// Σ(V·M)/Σ M_expanded for V [B,C,H,W], M [B,1,H,W]; sums in double, in a fixed order.
-template <typename T>
-MaskedMean masked_mean_forward(const Tensor4<T>& V, const Tensor4<T>& M, const MaskedMeanOptions& opts) {
-  const Index B = V.dimension(0), C = V.dimension(1), H = V.dimension(2), W = V.dimension(3);
-  check_shape<T, 4>(M, {B, 1, H, W}, "masked mean: mask");
+/// The masked mean from its parts: sum = Σ(V·M), mask_count = Σ M (1 channel), C channels of V,
+/// `pixels` = B·H·W, under the rule of `opts`.
+inline MaskedMean masked_mean_of(double sum, double mask_count, Index C, Index pixels, const MaskedMeanOptions& opts) {
   MaskedMean r;
-  double sum = 0;
-  const Index plane = H * W;
-  for (Index b = 0; b < B; ++b) {
-    const T* mp = &M(b, 0, 0, 0);
-    for (Index i = 0; i < plane; ++i) r.mask_count += static_cast<double>(mp[i]);
-    for (Index c = 0; c < C; ++c) {
-      const T* vp = &V(b, c, 0, 0);
-      for (Index i = 0; i < plane; ++i)
-        if (mp[i] != T(0)) sum += static_cast<double>(vp[i]) * static_cast<double>(mp[i]);
-    }
-  }
+  r.mask_count = mask_count;
   r.expanded_count = r.mask_count * static_cast<double>(C);
   switch (opts.rule) {
     case MaskedMeanRule::fraction:
-      r.taken = r.mask_count / static_cast<double>(B * H * W) > opts.fraction_threshold;
+      r.taken = r.mask_count / static_cast<double>(pixels) > opts.fraction_threshold;
       break;
     case MaskedMeanRule::count:
       r.taken = r.expanded_count > opts.count_threshold;
@@ -92,6 +80,25 @@ MaskedMean masked_mean_forward(const Tensor4<T>& V, const Tensor4<T>& M, const M
   }
   r.value = r.taken ? sum / r.expanded_count : 0.0;
   return r;
+}
+
+/// Σ(V·M)/Σ M_expanded for V [B,C,H,W], M [B,1,H,W]; sums in double, in a fixed order.
+template <typename T>
+MaskedMean masked_mean_forward(const Tensor4<T>& V, const Tensor4<T>& M, const MaskedMeanOptions& opts) {
+  const Index B = V.dimension(0), C = V.dimension(1), H = V.dimension(2), W = V.dimension(3);
+  check_shape<T, 4>(M, {B, 1, H, W}, "masked mean: mask");
+  double mask_count = 0, sum = 0;
+  const Index plane = H * W;
+  for (Index b = 0; b < B; ++b) {
+    const T* mp = &M(b, 0, 0, 0);
+    for (Index i = 0; i < plane; ++i) mask_count += static_cast<double>(mp[i]);
+    for (Index c = 0; c < C; ++c) {
+      const T* vp = &V(b, c, 0, 0);
+      for (Index i = 0; i < plane; ++i)
+        if (mp[i] != T(0)) sum += static_cast<double>(vp[i]) * static_cast<double>(mp[i]);
+    }
+  }
+  return masked_mean_of(sum, mask_count, C, B * H * W, opts);
 }
 
 /// Accumulates d_V += d_mean · M / count (nothing when the rule failed).

@@ -230,7 +230,9 @@ class Objective {
     // The terms are independent: one per thread (their inner loops then run serially, with the
     // same fixed-order sums, so the values do not depend on the thread count).
     std::vector<PairwiseStats> stats(2 * K);
-    parallel_for(static_cast<int64_t>(2 * K), [&](int64_t i) { stats[size_t(i)] = terms_[size_t(i)].forward(cfg_, term_inputs_[size_t(i)]); });
+    const bool fused = custom_.empty();  // user terms read the op-by-op term's maps
+    parallel_for(static_cast<int64_t>(2 * K),
+                 [&](int64_t i) { stats[size_t(i)] = terms_[size_t(i)].forward(cfg_, term_inputs_[size_t(i)], fused); });
     for (size_t i = 0; i < 2 * K; ++i) {
       TermReport t;
       t.ref = static_cast<int>(i / 2);

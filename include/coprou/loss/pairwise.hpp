@@ -12,40 +12,13 @@
 
 #include "coprou/geometry/warp.hpp"
 #include "coprou/loss/config.hpp"
+#include "coprou/loss/fused.hpp"
 #include "coprou/loss/geometry.hpp"
 #include "coprou/loss/masks.hpp"
 #include "coprou/loss/photometric.hpp"
 #include "coprou/loss/ssim.hpp"
 
 namespace coprou {
-
-template <typename T>
-struct PairwiseInputs {
-  const Tensor4<T>* tgt_img = nullptr;     ///< [B,3,H,W] I_T
-  const Tensor4<T>* ref_img = nullptr;     ///< [B,3,H,W] I_S
-  const Tensor4<T>* tgt_depth = nullptr;   ///< [B,1,H,W] D_T
-  const Tensor4<T>* ref_depth = nullptr;   ///< [B,1,H,W] D_S
-  const Tensor4<T>* tgt_sigma = nullptr;   ///< [B,1,H,W] Σ_T (unused without uncertainty)
-  const Tensor4<T>* ref_sigma = nullptr;   ///< [B,1,H,W] Σ_S (read only in `combined`)
-  const Tensor2<T>* pose = nullptr;        ///< [B,6] T → S
-  const Tensor3<T>* intrinsics = nullptr;  ///< [B,3,3]
-};
-
-/// Gradient destinations (accumulated; any may be null).
-template <typename T>
-struct PairwiseGrads {
-  Tensor4<T>* tgt_depth = nullptr;
-  Tensor4<T>* ref_depth = nullptr;
-  Tensor4<T>* tgt_sigma = nullptr;
-  Tensor4<T>* ref_sigma = nullptr;
-  Tensor2<T>* pose = nullptr;
-};
-
-struct PairwiseStats {
-  double photometric = 0, geometry = 0;
-  MaskedMean photo_mean, geo_mean;
-  double valid_inbounds = 0;  ///< in-image count before the auto-mask
-};
 
 template <typename T>
 class PairwiseTerm {
@@ -60,14 +33,28 @@ class PairwiseTerm {
   /// constant weights — (1 − σ_eff) of the `sigma` geometry weighting and (1 − diff) of the
   /// `constant` self-discovered mask — and later forwards reuse them instead of recomputing, so
   /// a finite difference sees exactly the function whose gradient backward computes.
+  /// After a fused forward, the op-by-op forward reruns first on the same inputs (their config
+  /// and tensors must still be alive) so that the weights exist.
   void freeze() {
+    if (fused_ && last_cfg_) forward(*last_cfg_, last_in_, false);
     frozen_geo_weight_ = geo_weight;
     frozen_self_weight_ = self_weight_;
     frozen_ = true;
   }
   void unfreeze() { frozen_ = false; }
 
-  PairwiseStats forward(const LossConfig& cfg, const PairwiseInputs<T>& in) {
+  /// With `allow_fused` and `cfg.fused` (and not frozen) the term runs as the fused kernel of
+  /// loss/fused.hpp: the same values and gradients, but of the maps above only `warp` (ix, iy,
+  /// valid, computed_depth), `warped_img`, `warped_depth`, `warped_sigma_raw` and `mask` are
+  /// filled. The objective allows it unless a user term needs the other maps.
+  PairwiseStats forward(const LossConfig& cfg, const PairwiseInputs<T>& in, bool allow_fused = false) {
+    fused_ = allow_fused && cfg.fused && !frozen_;
+    last_cfg_ = &cfg;
+    last_in_ = in;
+    if (fused_) {
+      stats_ = fused_kernel_.forward(cfg, in, fused_maps());
+      return stats_;
+    }
     const Tensor4<T>& I_T = *in.tgt_img;
     const Tensor4<T>& I_S = *in.ref_img;
     warp_forward(*in.tgt_depth, *in.pose, *in.intrinsics, cfg.warp, warp);
@@ -124,6 +111,10 @@ class PairwiseTerm {
   /// Accumulates the gradients of d_photo·photometric + d_geo·geometry into `g`.
   void backward(const LossConfig& cfg, const PairwiseInputs<T>& in, double d_photo, double d_geo,
                 const PairwiseGrads<T>& g) {
+    if (fused_) {
+      fused_kernel_.backward(cfg, in, fused_maps(), stats_, d_photo, d_geo, g);
+      return;
+    }
     const Tensor4<T>& I_T = *in.tgt_img;
     const auto img_dims = dims_of(I_T);
     const auto map_dims = dims_of(diff);
@@ -198,12 +189,19 @@ class PairwiseTerm {
   }
 
   const PairwiseStats& stats() const { return stats_; }
+  /// Whether the last forward ran the fused kernel.
+  bool fused() const { return fused_; }
 
  private:
+  FusedMaps<T> fused_maps() { return {&warp, &warped_img, &warped_depth, &warped_sigma_raw, &mask}; }
+
   const Tensor4<T>& self_used_weight() const { return self_weight_frozen_ ? frozen_self_weight_ : self_weight_; }
 
   PairwiseStats stats_;
-  bool frozen_ = false, self_weight_frozen_ = false;
+  bool frozen_ = false, self_weight_frozen_ = false, fused_ = false;
+  FusedPairwise<T> fused_kernel_;
+  const LossConfig* last_cfg_ = nullptr;
+  PairwiseInputs<T> last_in_;
   Tensor4<T> self_weight_, frozen_geo_weight_, frozen_self_weight_;
   Tensor4<T> d_photo_map_, d_geo_map_, d_r_weighted_, d_sigma_eff_, d_diff_, d_r_, d_warped_depth_, d_warped_sigma_,
       d_warped_sigma_raw_, d_warped_img_, d_ssim_;

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <vector>
 
+#include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
 
 namespace coprou {
@@ -29,8 +30,10 @@ double smoothness_forward(const Tensor4<T>& depth, const Tensor4<T>& img, Smooth
   ensure_shape(cache.norm_depth, std::array<Index, 4>{B, 1, H, W});
   ensure_shape(cache.weight_x, std::array<Index, 4>{B, 1, H, W - 1});
   ensure_shape(cache.weight_y, std::array<Index, 4>{B, 1, H - 1, W});
-  double sx = 0, sy = 0;
-  for (Index b = 0; b < B; ++b) {
+  // one image per task, its two sums kept apart and added in image order: thread-count independent
+  std::vector<double> partial(static_cast<size_t>(2 * B), 0.0);
+  parallel_for(B, [&](int64_t b) {
+    double sx = 0, sy = 0;
     double m = 0;
     for (Index i = 0; i < H * W; ++i) m += static_cast<double>((&depth(b, 0, 0, 0))[i]);
     m /= static_cast<double>(H * W);
@@ -55,6 +58,13 @@ double smoothness_forward(const Tensor4<T>& depth, const Tensor4<T>& img, Smooth
           sy += static_cast<double>(std::abs(cache.norm_depth(b, 0, y, x) - cache.norm_depth(b, 0, y + 1, x)) * w);
         }
       }
+    partial[size_t(2 * b)] = sx;
+    partial[size_t(2 * b + 1)] = sy;
+  });
+  double sx = 0, sy = 0;
+  for (Index b = 0; b < B; ++b) {
+    sx += partial[size_t(2 * b)];
+    sy += partial[size_t(2 * b + 1)];
   }
   return sx / static_cast<double>(B * H * (W - 1)) + sy / static_cast<double>(B * (H - 1) * W);
 }
@@ -66,9 +76,9 @@ void smoothness_backward(const Tensor4<T>& depth, const SmoothnessCache<T>& cach
   const Index B = depth.dimension(0), H = depth.dimension(2), W = depth.dimension(3);
   const double kx = d_value / static_cast<double>(B * H * (W - 1));
   const double ky = d_value / static_cast<double>(B * (H - 1) * W);
-  std::vector<double> g(static_cast<size_t>(H * W));  // ∂s/∂d for one image
-  for (Index b = 0; b < B; ++b) {
-    std::fill(g.begin(), g.end(), 0.0);
+  parallel_for(B, [&](int64_t b) {  // one image per task: disjoint rows of d_depth
+    double* g = thread_buffer<double, ThreadBufferSlot::smoothness>(H * W);  // ∂s/∂d for one image
+    std::fill_n(g, H * W, 0.0);
     auto sgn = [](T v) { return v > T(0) ? 1.0 : (v < T(0) ? -1.0 : 0.0); };
     for (Index y = 0; y < H; ++y)
       for (Index x = 0; x < W; ++x) {
@@ -93,7 +103,7 @@ void smoothness_backward(const Tensor4<T>& depth, const SmoothnessCache<T>& cach
     const double common = dot / (denom * denom * static_cast<double>(H * W));
     T* dd = &d_depth(b, 0, 0, 0);
     for (Index i = 0; i < H * W; ++i) dd[i] += static_cast<T>(g[i] / denom - common);
-  }
+  });
 }
 
 }  // namespace coprou

@@ -55,6 +55,78 @@ void box3_row_adjoint(const T* a, T* out, Index n) {
   out[n - 2] += a[n - 3] + a[n - 2] + a[n - 1] + a[n - 1];
   out[n - 1] += a[n - 2] + a[n - 1];
 }
+
+/// The 3×3 window sums of x, y, x², y², xy at every centre of one row: a0..a2 are the rows of x
+/// above, at and below it (reflected), b0..b2 those of y. `v` is W×5 scratch (the column sums),
+/// `h` receives the five W-long rows of window sums.
+template <typename T>
+void ssim_window_sums(const T* a0, const T* a1, const T* a2, const T* b0, const T* b1, const T* b2, Index W, T* v,
+                      T* h) {
+  T *vx = v, *vy = v + W, *vxx = v + 2 * W, *vyy = v + 3 * W, *vxy = v + 4 * W;
+  for (Index q = 0; q < W; ++q) {
+    vx[q] = a0[q] + a1[q] + a2[q];
+    vy[q] = b0[q] + b1[q] + b2[q];
+    vxx[q] = a0[q] * a0[q] + a1[q] * a1[q] + a2[q] * a2[q];
+    vyy[q] = b0[q] * b0[q] + b1[q] * b1[q] + b2[q] * b2[q];
+    vxy[q] = a0[q] * b0[q] + a1[q] * b1[q] + a2[q] * b2[q];
+  }
+  for (int k = 0; k < 5; ++k) box3_row(v + k * W, h + k * W, W);
+}
+
+/// S of one window from its means μx, μy, E[x²], E[y²], E[xy].
+template <typename T>
+COPROU_INLINE T ssim_index(T mx, T my, T exx, T eyy, T exy, T C1, T C2) {
+  const T vx = exx - mx * mx, vy = eyy - my * my, cxy = exy - mx * my;
+  return ((T(2) * mx * my + C1) * (T(2) * cxy + C2)) / ((mx * mx + my * my + C1) * (vx + vy + C2));
+}
+
+/// ssim_loss = clamp((1 − S)/2, 0, 1).
+template <typename T>
+COPROU_INLINE T ssim_loss_of(T S) {
+  const T l = (T(1) - S) / T(2);
+  return l < T(0) ? T(0) : (l > T(1) ? T(1) : l);
+}
+
+/// From d = ∂L/∂ssim_loss at one centre to ∂L/∂(μx, μy, E[x²] (= E[y²]), E[xy]) in g0..g3.
+template <typename T>
+COPROU_INLINE void ssim_moment_grads(T d, T S, T mx, T my, T exx, T eyy, T exy, T C1, T C2, T& g0, T& g1, T& g2,
+                                     T& g3) {
+  const T l = (T(1) - S) / T(2);
+  const T pass = (l < T(0) || l > T(1)) ? T(0) : T(1);  // clamp: no gradient outside
+  const T dS = pass * (-d / T(2));                          // (a product, not a select: vectorises)
+  const T A = T(2) * mx * my + C1;
+  const T Bn = T(2) * (exy - mx * my) + C2;
+  const T Cd = mx * mx + my * my + C1;
+  const T D = exx - mx * mx + eyy - my * my + C2;
+  const T CD = Cd * D;
+  // S = A·Bn/(Cd·D); σxy = Exy − μxμy, σx² = Exx − μx², σy² = Eyy − μy²
+  g0 = dS * (T(2) * my * (Bn - A) / CD - T(2) * mx * S * (T(1) / Cd - T(1) / D));
+  g1 = dS * (T(2) * mx * (Bn - A) / CD - T(2) * my * S * (T(1) / Cd - T(1) / D));
+  g2 = dS * (-S / D);
+  g3 = dS * (T(2) * A / CD);
+}
+
+/// The column adjoint of the 3-row windows for row r: acc[m·W + q] = Σ over the rows rr whose
+/// window holds r (reflection may count one twice) of t[m·N + rr·W + q], for the `nm` moment
+/// planes of t (N = H·W apart). acc is overwritten.
+template <typename T>
+void column_adjoint_row(const T* t, Index N, Index H, Index W, Index r, int nm, T* acc) {
+  std::fill_n(acc, nm * W, T(0));
+  for (Index rr = r - 2; rr <= r + 2; ++rr) {
+    if (rr < 0 || rr >= H) continue;
+    int hits = 0;  // how often row r is in the window of row rr
+    for (int dr = -1; dr <= 1; ++dr) hits += reflect_index(rr + dr, H) == r;
+    if (!hits) continue;
+    for (int m = 0; m < nm; ++m) {
+      const T* src = t + m * N + rr * W;
+      T* dst = acc + m * W;
+      if (hits == 1)
+        for (Index q = 0; q < W; ++q) dst[q] += src[q];
+      else
+        for (Index q = 0; q < W; ++q) dst[q] += T(hits) * src[q];
+    }
+  }
+}
 }  // namespace detail
 
 /// out[b,c,y,x] = ssim_loss of x and y ([B,C,H,W], H, W ≥ 2). The 3×3 window sums are separable:
@@ -77,18 +149,8 @@ void ssim_forward(const Tensor4<T>& x, const Tensor4<T>& y, const SsimOptions& o
     const T* py = y.data() + bc * H * W;
     // column sums of x, y, x², y², xy over rows r−1, r, r+1, then their row sums
     T* v = thread_buffer<T, ThreadBufferSlot::ssim>(10 * W);
-    T *vx = v, *vy = v + W, *vxx = v + 2 * W, *vyy = v + 3 * W, *vxy = v + 4 * W;
-    const T *a0 = px + r0 * W, *a1 = px + r * W, *a2 = px + r2 * W;
-    const T *b0 = py + r0 * W, *b1 = py + r * W, *b2 = py + r2 * W;
-    for (Index q = 0; q < W; ++q) {
-      vx[q] = a0[q] + a1[q] + a2[q];
-      vy[q] = b0[q] + b1[q] + b2[q];
-      vxx[q] = a0[q] * a0[q] + a1[q] * a1[q] + a2[q] * a2[q];
-      vyy[q] = b0[q] * b0[q] + b1[q] * b1[q] + b2[q] * b2[q];
-      vxy[q] = a0[q] * b0[q] + a1[q] * b1[q] + a2[q] * b2[q];
-    }
     T* h = v + 5 * W;
-    for (int k = 0; k < 5; ++k) detail::box3_row(v + k * W, h + k * W, W);
+    detail::ssim_window_sums(px + r0 * W, px + r * W, px + r2 * W, py + r0 * W, py + r * W, py + r2 * W, W, v, h);
     const Index o = (bc * H + r) * W;
     T *mu_x = cache.mu_x.data() + o, *mu_y = cache.mu_y.data() + o, *e_xx = cache.e_xx.data() + o;
     T *e_yy = cache.e_yy.data() + o, *e_xy = cache.e_xy.data() + o, *ss = cache.ssim.data() + o;
@@ -96,16 +158,14 @@ void ssim_forward(const Tensor4<T>& x, const Tensor4<T>& y, const SsimOptions& o
     for (Index q = 0; q < W; ++q) {
       const T mx = h[q] * ninth, my = h[W + q] * ninth, exx = h[2 * W + q] * ninth, eyy = h[3 * W + q] * ninth,
               exy = h[4 * W + q] * ninth;
-      const T vx_ = exx - mx * mx, vy_ = eyy - my * my, cxy = exy - mx * my;
-      const T S = ((T(2) * mx * my + C1) * (T(2) * cxy + C2)) / ((mx * mx + my * my + C1) * (vx_ + vy_ + C2));
+      const T S = detail::ssim_index(mx, my, exx, eyy, exy, C1, C2);
       mu_x[q] = mx;
       mu_y[q] = my;
       e_xx[q] = exx;
       e_yy[q] = eyy;
       e_xy[q] = exy;
       ss[q] = S;
-      const T l = (T(1) - S) / T(2);
-      lo[q] = l < T(0) ? T(0) : (l > T(1) ? T(1) : l);
+      lo[q] = detail::ssim_loss_of(S);
     }
   });
 }
@@ -129,20 +189,9 @@ void ssim_backward(const Tensor4<T>& x, const Tensor4<T>& y, const SsimCache<T>&
     T* acc = t + 4 * N;  // one row of the column adjoint, 4 moments
     for (Index i = 0; i < N; ++i) {
       const Index k = o + i;
-      const T S = cache.ssim.data()[k];
-      const T l = (T(1) - S) / T(2);
-      const T dS = (l < T(0) || l > T(1)) ? T(0) : -d_out.data()[k] / T(2);  // clamp: no gradient outside
-      const T mx = cache.mu_x.data()[k], my = cache.mu_y.data()[k];
-      const T A = T(2) * mx * my + C1;
-      const T Bn = T(2) * (cache.e_xy.data()[k] - mx * my) + C2;
-      const T Cd = mx * mx + my * my + C1;
-      const T D = cache.e_xx.data()[k] - mx * mx + cache.e_yy.data()[k] - my * my + C2;
-      const T CD = Cd * D;
-      // S = A·Bn/(Cd·D); σxy = Exy − μxμy, σx² = Exx − μx², σy² = Eyy − μy²
-      g[i] = dS * (T(2) * my * (Bn - A) / CD - T(2) * mx * S * (T(1) / Cd - T(1) / D));
-      g[N + i] = dS * (T(2) * mx * (Bn - A) / CD - T(2) * my * S * (T(1) / Cd - T(1) / D));
-      g[2 * N + i] = dS * (-S / D);
-      g[3 * N + i] = dS * (T(2) * A / CD);
+      detail::ssim_moment_grads(d_out.data()[k], cache.ssim.data()[k], cache.mu_x.data()[k], cache.mu_y.data()[k],
+                                cache.e_xx.data()[k], cache.e_yy.data()[k], cache.e_xy.data()[k], C1, C2, g[i], g[N + i],
+                                g[2 * N + i], g[3 * N + i]);
     }
     std::fill_n(t, 4 * N, T(0));
     for (int m = 0; m < 4; ++m)
@@ -153,21 +202,7 @@ void ssim_backward(const Tensor4<T>& x, const Tensor4<T>& y, const SsimCache<T>&
     T* gy = d_y ? d_y->data() + o : nullptr;
     // column adjoint: row r receives the rows whose 3-row window holds it
     for (Index r = 0; r < H; ++r) {
-      std::fill_n(acc, 4 * W, T(0));
-      for (Index rr = r - 2; rr <= r + 2; ++rr) {
-        if (rr < 0 || rr >= H) continue;
-        int hits = 0;  // how often row r is in the window of row rr (reflection may repeat it)
-        for (int dr = -1; dr <= 1; ++dr) hits += detail::reflect_index(rr + dr, H) == r;
-        if (!hits) continue;
-        for (int m = 0; m < 4; ++m) {
-          const T* src = t + m * N + rr * W;
-          T* dst = acc + m * W;
-          if (hits == 1)
-            for (Index q = 0; q < W; ++q) dst[q] += src[q];
-          else
-            for (Index q = 0; q < W; ++q) dst[q] += T(hits) * src[q];
-        }
-      }
+      detail::column_adjoint_row(t, N, H, W, r, 4, acc);
       const T *s_mx = acc, *s_my = acc + W, *s_e2 = acc + 2 * W, *s_xy = acc + 3 * W;
       const Index k = r * W;
       // μ = Σ/9, E[x²] = Σx²/9, E[xy] = Σxy/9 over the window

@@ -1,0 +1,675 @@
+// The fused pairwise term (issue 16): the function of loss/pairwise.hpp's op-by-op term — warp,
+// sampling, SSIM, residual, σ_eff, Laplace NLL, geometry, masks, masked means — in row passes
+// over one image of the batch at a time, every switch of LossConfig honoured.
+//
+// forward, per image b, rows in order: warp row y and sample I_S, D_S (and Σ_S) there; then, as
+// soon as its three SSIM rows exist, row y − 1 from the 3×3 window sums to the masked sums of the
+// photometric and geometry maps (in double, in pixel order). Kept for backward and for
+// inspection: the warp's ix, iy, valid and computed_depth, the sampled maps and the mask.
+// backward, per image b: row y recomputes what forward computed there and takes every pixel's
+// gradient back to the SSIM window moments (then their row adjoint) and to the sampled values;
+// row y − 2 then takes the column adjoint, the bilinear backward (scattered into the reference
+// depth and Σ, and to the sampling position) and the warp backward (target depth; per-row pose
+// partials summed in pixel order, then rows in order).
+// Every row pass is a loop over the pixels of the row with structure-of-arrays operands and no
+// branches (selects, gathers at clamped indices), so that the compiler vectorises it; only the
+// logarithms, the double sums and the scatters run scalar. Everything runs serially inside the
+// calling term, so the results do not depend on the thread count. The test oracle is the
+// op-by-op term (tests/test_loss_fused.cpp: fused == op-by-op to 1e-10 in double under every
+// preset and switch).
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <vector>
+
+#include "coprou/geometry/warp.hpp"
+#include "coprou/loss/config.hpp"
+#include "coprou/loss/geometry.hpp"
+#include "coprou/loss/masks.hpp"
+#include "coprou/loss/pair_io.hpp"
+#include "coprou/loss/ssim.hpp"
+
+#if defined(_OPENMP)
+#define COPROU_SIMD _Pragma("omp simd")
+#else
+#define COPROU_SIMD
+#endif
+
+namespace coprou {
+
+/// The maps the fused term writes (owned by the PairwiseTerm, so `term.warp` and `term.mask`
+/// read the same in both paths).
+template <typename T>
+struct FusedMaps {
+  WarpCache<T>* warp = nullptr;  ///< ix, iy, valid, computed_depth and the per-batch pose/K
+  Tensor4<T>* warped_img = nullptr;
+  Tensor4<T>* warped_depth = nullptr;
+  Tensor4<T>* warped_sigma_raw = nullptr;  ///< combined only; before the clamp
+  Tensor4<T>* mask = nullptr;
+};
+
+template <typename T>
+class FusedPairwise {
+ public:
+  PairwiseStats forward(const LossConfig& cfg, const PairwiseInputs<T>& in, const FusedMaps<T>& m) {
+    const Tensor4<T>& I_T = *in.tgt_img;
+    const Index B = I_T.dimension(0), C = I_T.dimension(1), H = I_T.dimension(2), W = I_T.dimension(3);
+    check(C == 3, "fused loss: images must have 3 channels, got ", C);
+    check_shape<T, 4>(*in.ref_img, {B, C, H, W}, "ref_img");
+    check_shape<T, 4>(*in.tgt_depth, {B, 1, H, W}, "depth");
+    check_shape<T, 4>(*in.ref_depth, {B, 1, H, W}, "ref_depth");
+    check_shape<T, 2>(*in.pose, {B, 6}, "pose");
+    check_shape<T, 3>(*in.intrinsics, {B, 3, 3}, "intrinsics");
+    check(H >= 2 && W >= 2, "warp: images must be at least 2x2, got ", H, "x", W);
+    setup(cfg, in, m, B, H, W);
+    rows_ = thread_buffer<T, ThreadBufferSlot::fused_loss>(kRows * W);
+    double photo_sum = 0, geo_sum = 0, mask_count = 0, valid_count = 0;
+    for (Index b = 0; b < B; ++b) {
+      set_camera(m, b);
+      for (Index y = 0; y <= H; ++y) {
+        if (y < H) warp_row(in, m, b, y);
+        if (y >= 1) forward_row(in, m, b, y - 1, photo_sum, geo_sum, mask_count, valid_count);
+      }
+    }
+    PairwiseStats s;
+    s.photo_mean = masked_mean_of(photo_sum, mask_count, C, B * H * W, cfg.masked_mean);
+    s.geo_mean = masked_mean_of(geo_sum, mask_count, 1, B * H * W, cfg.masked_mean);
+    s.photometric = s.photo_mean.value;
+    s.geometry = s.geo_mean.value;
+    s.valid_inbounds = valid_count;
+    return s;
+  }
+
+  /// Accumulates the gradients of d_photo·photometric + d_geo·geometry into `g`.
+  void backward(const LossConfig& cfg, const PairwiseInputs<T>& in, const FusedMaps<T>& m, const PairwiseStats& s,
+                double d_photo, double d_geo, const PairwiseGrads<T>& g) {
+    const Index B = m.warp->B, H = m.warp->H, W = m.warp->W;
+    // masked_mean_backward: d map = d_mean / count · M (nothing when the rule failed)
+    const T sp = s.photo_mean.taken && d_photo != 0.0 ? static_cast<T>(d_photo / s.photo_mean.expanded_count) : T(0);
+    const T sg = s.geo_mean.taken && d_geo != 0.0 ? static_cast<T>(d_geo / s.geo_mean.expanded_count) : T(0);
+    if (sp == T(0) && sg == T(0)) return;
+    cfg_ = &cfg;
+    combined_ = cfg.uncertainty == UncertaintyMode::combined;
+    sp_ = sp;
+    sg_ = sg;
+    if (g.pose) row_partials_.assign(static_cast<size_t>(B * H * 6), 0.0);
+    const Index N = H * W;
+    // per-thread scratch: the row adjoints of 3 moments × 3 channels, the gradients of the
+    // sampled values (3 image channels, depth, Σ) and of the computed depth; then the rows
+    grad_ = thread_buffer<T, ThreadBufferSlot::fused_loss>(kGradPlanes * N + kRows * W);
+    rows_ = grad_ + kGradPlanes * N;
+    for (Index b = 0; b < B; ++b) {
+      set_camera(m, b);
+      for (Index y = 0; y <= H + 1; ++y) {
+        if (y < H) backward_row(in, m, b, y, g);
+        if (y >= 2) sample_backward_row(in, m, b, y - 2, g);
+      }
+    }
+    if (g.pose) detail::add_row_partials(row_partials_, B, H, *g.pose);
+  }
+
+ private:
+  static constexpr int kGradPlanes = 9 + 6;  // t: [c][moment] planes, then dI (3), dD̃, dΣ̃, dZ
+  // row scratch, W each: window column sums (5), window sums [c][5] (15), SSIM [c] (3), moments'
+  // gradients [c][3] (9), x0, y0 (int32 in T's slots), wx, wy (4), per-pixel temporaries (16)
+  static constexpr int kRows = 5 + 15 + 3 + 9 + 4 + 16;
+
+  /// One image's camera and pose as plain scalars (row-major).
+  struct Camera {
+    T K[9], Ki[9], R[9], t[3], dR[3][9];
+  };
+
+  void setup(const LossConfig& cfg, const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index B, Index H, Index W) {
+    cfg_ = &cfg;
+    combined_ = cfg.uncertainty == UncertaintyMode::combined;
+    WarpCache<T>& w = *m.warp;
+    detail::warp_setup(*in.pose, *in.intrinsics, cfg.warp, B, H, W, w);
+    const std::array<Index, 3> d3{B, H, W};
+    for (Tensor3<T>* t : {&w.ix, &w.iy, &w.valid, &w.computed_depth}) ensure_shape(*t, d3);
+    ensure_shape(*m.warped_img, std::array<Index, 4>{B, 3, H, W});
+    ensure_shape(*m.warped_depth, std::array<Index, 4>{B, 1, H, W});
+    if (combined_) {
+      check(in.ref_sigma != nullptr, "fused loss: combined mode needs the reference sigma");
+      check_shape<T, 4>(*in.ref_sigma, {B, 1, H, W}, "ref_sigma");
+      ensure_shape(*m.warped_sigma_raw, std::array<Index, 4>{B, 1, H, W});
+    }
+    if (cfg.uses_sigma()) {
+      check(in.tgt_sigma != nullptr, "fused loss: the preset needs the target sigma");
+      check_shape<T, 4>(*in.tgt_sigma, {B, 1, H, W}, "tgt_sigma");
+    }
+    ensure_shape(*m.mask, std::array<Index, 4>{B, 1, H, W});
+  }
+
+  void set_camera(const FusedMaps<T>& m, Index b) {
+    const WarpCache<T>& w = *m.warp;
+    for (int i = 0; i < 9; ++i) {
+      cam_.K[i] = w.K[b](i / 3, i % 3);
+      cam_.Ki[i] = w.K_inv[b](i / 3, i % 3);
+      cam_.R[i] = w.pose[b].R(i / 3, i % 3);
+      for (int k = 0; k < 3; ++k) cam_.dR[k][i] = w.pose[b].dR[k](i / 3, i % 3);
+    }
+    for (int i = 0; i < 3; ++i) cam_.t[i] = w.pose[b].t(i);
+  }
+
+  int32_t* ints(int k) { return reinterpret_cast<int32_t*>(rows_ + k * cur_W_); }
+  T* row(int k) { return rows_ + k * cur_W_; }
+
+  /// The warp of row y: X = D·K⁻¹p, X' = RX + t, (a, b, c) = KX', Z = max(c, min_depth), the
+  /// sampling position (SPEC §3.1–3.2, as warp_forward), and the bilinear cell of valid pixels.
+  /// Writes the cache's rows and x0, y0, wx, wy of the row scratch.
+  void warp_math(Index y, const T* D, Index W, T* ix, T* iy, T* valid, T* Z, int32_t* X0, int32_t* Y0, T* WX,
+                 T* WY) const {
+    if (cfg_->warp.sampling == Sampling::official)
+      warp_math<true>(y, D, W, ix, iy, valid, Z, X0, Y0, WX, WY);
+    else
+      warp_math<false>(y, D, W, ix, iy, valid, Z, X0, Y0, WX, WY);
+  }
+  template <bool official>
+  void warp_math(Index y, const T* D, Index W, T* ix, T* iy, T* valid, T* Z, int32_t* X0, int32_t* Y0, T* WX,
+                 T* WY) const {
+    const Camera c = cam_;  // a local copy: the stores below cannot alias it
+    const T min_depth = static_cast<T>(cfg_->warp.min_depth);
+    const T Wm1 = T(W - 1), Hm1 = T(cur_H_ - 1), Wf = T(W), Hf = T(cur_H_);
+    const T yf = T(y);
+    const T ry0 = c.Ki[1] * yf + c.Ki[2], ry1 = c.Ki[4] * yf + c.Ki[5], ry2 = c.Ki[7] * yf + c.Ki[8];
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const T xf = static_cast<T>(static_cast<int32_t>(q));
+      const T X0f = D[q] * (c.Ki[0] * xf + ry0), X1f = D[q] * (c.Ki[3] * xf + ry1), X2f = D[q] * (c.Ki[6] * xf + ry2);
+      const T p0 = c.R[0] * X0f + c.R[1] * X1f + c.R[2] * X2f + c.t[0];
+      const T p1 = c.R[3] * X0f + c.R[4] * X1f + c.R[5] * X2f + c.t[1];
+      const T p2 = c.R[6] * X0f + c.R[7] * X1f + c.R[8] * X2f + c.t[2];
+      const T a = c.K[0] * p0 + c.K[1] * p1 + c.K[2] * p2;
+      const T bb = c.K[3] * p0 + c.K[4] * p1 + c.K[5] * p2;
+      const T cc = c.K[6] * p0 + c.K[7] * p1 + c.K[8] * p2;
+      const T z = cc >= min_depth ? cc : min_depth;  // NaN clamps too
+      const T u = a / z, v = bb / z;
+      T px, py;
+      bool ok;
+      if constexpr (official) {
+        T un = T(2) * u / Wm1 - T(1), vn = T(2) * v / Hm1 - T(1);
+        const bool okx = std::abs(un) <= T(1), oky = std::abs(vn) <= T(1);  // NaN is replaced as well
+        un = okx ? un : T(2);
+        vn = oky ? vn : T(2);
+        ok = okx && oky;
+        px = ((un + T(1)) * Wf - T(1)) / T(2);
+        py = ((vn + T(1)) * Hf - T(1)) / T(2);
+      } else {
+        ok = u >= T(0) && u <= Wm1 && v >= T(0) && v <= Hm1;
+        px = u;
+        py = v;
+      }
+      ix[q] = px;
+      iy[q] = py;
+      valid[q] = ok ? T(1) : T(0);
+      Z[q] = z;
+      // floor as GCC vectorises it (std::floor does not under -ftrapping-math): truncate, step
+      // down where that rounded up; the clamp (a no-op for valid pixels) keeps the int32 exact
+      const T sx = std::min(std::max(px, T(-1)), Wf), sy = std::min(std::max(py, T(-1)), Hf);
+      T fx = T(static_cast<int32_t>(sx)), fy = T(static_cast<int32_t>(sy));
+      fx = fx > sx ? fx - T(1) : fx;
+      fy = fy > sy ? fy - T(1) : fy;
+      const int32_t cx = static_cast<int32_t>(fx), cy = static_cast<int32_t>(fy);
+      X0[q] = ok ? cx : int32_t(-2);
+      Y0[q] = ok ? cy : int32_t(-2);
+      WX[q] = ok ? sx - fx : T(0);
+      WY[q] = ok ? sy - fy : T(0);
+    }
+  }
+
+  /// out[q] = the bilinear sample of `plane` in the cell (X0, Y0, WX, WY) (taps outside read 0),
+  /// 0 where X0 = −2 (invalid). Gathers at clamped indices.
+  COPROU_INLINE static void sample_row(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
+                                       const T* WX, const T* WY, T* out) {
+    const int32_t Wi = static_cast<int32_t>(W), Hi = static_cast<int32_t>(H);
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const int32_t x0 = X0[q], y0 = Y0[q];
+      const bool ok = x0 != -2;
+      const bool inx0 = x0 >= 0, inx1 = x0 + 1 < Wi, iny0 = y0 >= 0, iny1 = y0 + 1 < Hi;
+      const int32_t cx0 = inx0 ? x0 : 0, cx1 = inx1 ? x0 + 1 : Wi - 1;
+      const int32_t cy0 = (iny0 ? y0 : 0) * Wi, cy1 = (iny1 ? y0 + 1 : Hi - 1) * Wi;
+      const T v00 = (ok && iny0 && inx0) ? plane[cy0 + cx0] : T(0);
+      const T v01 = (ok && iny0 && inx1) ? plane[cy0 + cx1] : T(0);
+      const T v10 = (ok && iny1 && inx0) ? plane[cy1 + cx0] : T(0);
+      const T v11 = (ok && iny1 && inx1) ? plane[cy1 + cx1] : T(0);
+      const T wx = WX[q], wy = WY[q];
+      const T s = (T(1) - wy) * ((T(1) - wx) * v00 + wx * v01) + wy * ((T(1) - wx) * v10 + wx * v11);
+      out[q] = ok ? s : T(0);
+    }
+  }
+
+  /// gx, gy += go · ∂(bilinear sample)/∂(x, y) within the cell, per pixel of the row.
+  COPROU_INLINE static void sample_grad_row(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
+                                            const T* WX, const T* WY, const T* go, T* gx, T* gy) {
+    const int32_t Wi = static_cast<int32_t>(W), Hi = static_cast<int32_t>(H);
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const int32_t x0 = X0[q], y0 = Y0[q];
+      const bool ok = x0 != -2;
+      const bool inx0 = x0 >= 0, inx1 = x0 + 1 < Wi, iny0 = y0 >= 0, iny1 = y0 + 1 < Hi;
+      const int32_t cx0 = inx0 ? x0 : 0, cx1 = inx1 ? x0 + 1 : Wi - 1;
+      const int32_t cy0 = (iny0 ? y0 : 0) * Wi, cy1 = (iny1 ? y0 + 1 : Hi - 1) * Wi;
+      const T v00 = (ok && iny0 && inx0) ? plane[cy0 + cx0] : T(0);
+      const T v01 = (ok && iny0 && inx1) ? plane[cy0 + cx1] : T(0);
+      const T v10 = (ok && iny1 && inx0) ? plane[cy1 + cx0] : T(0);
+      const T v11 = (ok && iny1 && inx1) ? plane[cy1 + cx1] : T(0);
+      const T wx = WX[q], wy = WY[q], g = ok ? go[q] : T(0);
+      gx[q] += g * ((T(1) - wy) * (v01 - v00) + wy * (v11 - v10));
+      gy[q] += g * ((T(1) - wx) * (v10 - v00) + wx * (v11 - v01));
+    }
+  }
+
+  void warp_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index y) {
+    WarpCache<T>& w = *m.warp;
+    const Index H = w.H, W = w.W, N = H * W;
+    cur_W_ = W;
+    cur_H_ = H;
+    int32_t *X0 = ints(32), *Y0 = ints(33);
+    T *WX = row(34), *WY = row(35);
+    warp_math(y, &(*in.tgt_depth)(b, 0, y, 0), W, &w.ix(b, y, 0), &w.iy(b, y, 0), &w.valid(b, y, 0),
+              &w.computed_depth(b, y, 0), X0, Y0, WX, WY);
+    const T* img = &(*in.ref_img)(b, 0, 0, 0);
+    T* wi = &(*m.warped_img)(b, 0, y, 0);
+    for (int c = 0; c < 3; ++c) sample_row(img + c * N, H, W, X0, Y0, WX, WY, wi + c * N);
+    sample_row(&(*in.ref_depth)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, &(*m.warped_depth)(b, 0, y, 0));
+    if (combined_)
+      sample_row(&(*in.ref_sigma)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, &(*m.warped_sigma_raw)(b, 0, y, 0));
+  }
+
+  /// What forward and backward both compute on row r: the SSIM windows (h, S), the residuals
+  /// and the mask, the geometry difference and σ_eff. Per-pixel temporaries in the row scratch.
+  struct RowState {
+    const T *It, *Is, *Iw;  // planes of image b (channel c at + c·N)
+    const T *valid, *Z, *Dw, *Sraw, *St;
+    T *S, *M, *diff, *sigma, *ws, *root, *rr;  // rr: [c][W] residuals; root: sqrt(Σ_t² + Σ̃²)
+  };
+
+  RowState row_state(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r) {
+    const LossConfig& cfg = *cfg_;
+    const WarpCache<T>& w = *m.warp;
+    const Index H = w.H, W = w.W, N = H * W, o = r * W;
+    cur_W_ = W;
+    cur_H_ = H;
+    RowState st;
+    st.It = &(*in.tgt_img)(b, 0, 0, 0);
+    st.Is = &(*in.ref_img)(b, 0, 0, 0);
+    st.Iw = &(*m.warped_img)(b, 0, 0, 0);
+    st.valid = &w.valid(b, r, 0);
+    st.Z = &w.computed_depth(b, r, 0);
+    st.Dw = &(*m.warped_depth)(b, 0, r, 0);
+    // rows that a switch leaves unused point at a readable row (the loops load unconditionally)
+    st.Sraw = combined_ ? &(*m.warped_sigma_raw)(b, 0, r, 0) : st.valid;
+    st.St = cfg.uses_sigma() ? &(*in.tgt_sigma)(b, 0, r, 0) : st.valid;
+    st.S = row(20);
+    st.M = row(36);
+    st.diff = row(37);
+    st.sigma = row(38);
+    st.ws = row(39);
+    st.rr = row(40);  // 40, 41, 42
+    st.root = row(51);
+    const Index r0 = detail::reflect_index(r - 1, H), r2 = detail::reflect_index(r + 1, H);
+    const T C1 = static_cast<T>(cfg.ssim.C1), C2 = static_cast<T>(cfg.ssim.C2), ninth = T(1) / T(9);
+    const T alpha = static_cast<T>(cfg.alpha);
+    T* h = row(5);  // [c][5][W] window sums
+    if (cfg.with_ssim)
+      for (int c = 0; c < 3; ++c) {
+        const T *a = st.It + c * N, *bb = st.Iw + c * N;
+        detail::ssim_window_sums(a + r0 * W, a + o, a + r2 * W, bb + r0 * W, bb + o, bb + r2 * W, W, row(0),
+                                 h + c * 5 * W);
+        const T* hc = h + c * 5 * W;
+        T* S = st.S + c * W;
+        COPROU_SIMD
+        for (Index q = 0; q < W; ++q)
+          S[q] = detail::ssim_index(hc[q] * ninth, hc[W + q] * ninth, hc[2 * W + q] * ninth, hc[3 * W + q] * ninth,
+                                    hc[4 * W + q] * ninth, C1, C2);
+      }
+    if (!cfg.with_ssim) std::fill_n(st.S, 3 * W, T(1));  // read (and ignored) below: unconditional loads
+    const bool clamp_l1 = cfg.clamp_l1, with_ssim = cfg.with_ssim, auto_mask = cfg.auto_mask;
+    const T *It = st.It + o, *Is = st.Is + o, *Iw = st.Iw + o;
+    const T *S = st.S, *valid = st.valid;
+    T *M = st.M, *rr = st.rr;
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      T warped_l1 = 0, identity = 0;
+#pragma GCC unroll 3
+      for (int c = 0; c < 3; ++c) {
+        T d = std::abs(It[c * N + q] - Iw[c * N + q]);
+        d = (clamp_l1 && d > T(1)) ? T(1) : d;
+        warped_l1 += d;
+        identity += std::abs(It[c * N + q] - Is[c * N + q]);
+        rr[c * W + q] = with_ssim ? (T(1) - alpha) * d + alpha * detail::ssim_loss_of(S[c * W + q]) : d;
+      }
+      const T v = valid[q];
+      M[q] = (auto_mask && v != T(0)) ? ((warped_l1 / T(3) < identity / T(3)) ? T(1) : T(0)) : v;
+    }
+    const bool uses_sigma = cfg.uses_sigma(), combined = combined_;
+    const T lo = static_cast<T>(cfg.sigma_min), hi = static_cast<T>(cfg.sigma_max);
+    const T floor = static_cast<T>(cfg.sigma_eff_min);
+    const T *Z = st.Z, *Dw = st.Dw, *Sraw = st.Sraw, *St = st.St;
+    T *diff = st.diff, *sigma = st.sigma, *ws = st.ws;
+    T* root = st.root;
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      diff[q] = detail::geometry_diff(Z[q], Dw[q]);
+      const T a = St[q], s = combined ? std::min(hi, std::max(lo, Sraw[q])) : T(0);
+      ws[q] = s;
+      root[q] = a * a + s * s;
+    }
+    // σ_eff = sqrt(Σ_t² + Σ̃²): scalar (std::sqrt branches to set errno, which stops vectorising)
+    if (combined)
+      for (Index q = 0; q < W; ++q) root[q] = std::sqrt(root[q]);
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const T raw = combined ? root[q] : St[q];
+      sigma[q] = uses_sigma ? (raw < floor ? floor : raw) : T(1);
+    }
+    return st;
+  }
+
+  void forward_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r, double& photo_sum,
+                   double& geo_sum, double& mask_count, double& valid_count) {
+    const LossConfig& cfg = *cfg_;
+    const RowState st = row_state(in, m, b, r);
+    const Index W = cur_W_;
+    const bool uses_sigma = cfg.uses_sigma(), self_off = cfg.self_mask == SelfMask::off;
+    const bool sigma_weight = cfg.geometry_weighting == GeometryWeighting::sigma && uses_sigma;
+    // GCC vectorises these loops only if no select on a loop-invariant switch guards arithmetic
+    // (it would sink the arithmetic into a branch); switches become exact identities instead:
+    // σ = 1 and log σ = 0 without uncertainty, self weight 1 when off, gw = 1 − k·σ.
+    T* lg = row(43);
+    if (uses_sigma)
+      for (Index q = 0; q < W; ++q) lg[q] = st.M[q] != T(0) ? std::log(st.sigma[q]) : T(0);
+    else
+      std::fill_n(lg, W, T(0));
+    T* PM = row(44);  // [c][W] photometric map values, 0 outside the mask (44, 45, 46)
+    T* GE = row(47);  // geometry map values, 0 outside the mask
+    const T *M = st.M, *diff = st.diff, *sigma = st.sigma, *rr = st.rr;
+    const T k_gw = sigma_weight ? T(1) : T(0);
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const bool on = M[q] != T(0);
+      const T sw = self_off ? T(1) : T(1) - diff[q];
+#pragma GCC unroll 3
+      for (int c = 0; c < 3; ++c) {
+        const T pm = rr[c * W + q] * sw / sigma[q] + lg[q];
+        PM[c * W + q] = on ? pm : T(0);
+      }
+      const T geo = diff[q] * (T(1) - k_gw * sigma[q]);
+      GE[q] = on ? geo : T(0);
+    }
+    T* mask = &(*m.mask)(b, 0, r, 0);
+    std::copy(M, M + W, mask);
+    for (Index q = 0; q < W; ++q) {  // in double, in pixel order: fixed sums
+      const double Mq = static_cast<double>(M[q]);
+      photo_sum += static_cast<double>(PM[q]) * Mq + static_cast<double>(PM[W + q]) * Mq +
+                   static_cast<double>(PM[2 * W + q]) * Mq;
+      geo_sum += static_cast<double>(GE[q]) * Mq;
+      mask_count += static_cast<double>(M[q]);
+      valid_count += static_cast<double>(st.valid[q]);
+    }
+  }
+
+  /// Row r of image b: every pixel's gradient back to the window moments (then their row
+  /// adjoint into the t planes), the sampled values, Z and Σ_t, in the op-by-op term's order.
+  void backward_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r, const PairwiseGrads<T>& g) {
+    if (cfg_->with_ssim)
+      backward_row<true>(in, m, b, r, g);
+    else
+      backward_row<false>(in, m, b, r, g);
+  }
+  template <bool with_ssim>
+  void backward_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r, const PairwiseGrads<T>& g) {
+    const LossConfig& cfg = *cfg_;
+    const RowState st = row_state(in, m, b, r);
+    const Index H = cur_H_, W = cur_W_, N = H * W, o = r * W;
+    const T C1 = static_cast<T>(cfg.ssim.C1), C2 = static_cast<T>(cfg.ssim.C2), ninth = T(1) / T(9);
+    const T alpha = static_cast<T>(cfg.alpha);
+    const T w_l1 = cfg.with_ssim ? T(1) - alpha : T(1);
+    const T lo = static_cast<T>(cfg.sigma_min), hi = static_cast<T>(cfg.sigma_max);
+    const T floor = static_cast<T>(cfg.sigma_eff_min);
+    const bool uses_sigma = cfg.uses_sigma();
+    const bool combined = combined_, clamp_l1 = cfg.clamp_l1;
+    const bool sigma_weight = cfg.geometry_weighting == GeometryWeighting::sigma && uses_sigma;
+    const bool self_off = cfg.self_mask == SelfMask::off, self_grad = cfg.self_mask == SelfMask::with_gradient;
+    const T sp = sp_, sg = sg_;
+    T* t = grad_;  // [c][moment] planes
+    T* dI = grad_ + 9 * N + o;
+    T* dDw = grad_ + 12 * N + o;
+    T* dSraw = grad_ + 13 * N + o;
+    T* dZ = grad_ + 14 * N + o;
+    T* Gm = row(23);  // [c][3][W] moment gradients of this row
+    T* dSt = g.tgt_sigma && uses_sigma ? &(*g.tgt_sigma)(b, 0, r, 0) : nullptr;
+    T* dS = row(44);  // d σ_eff's target-sigma part, added to dSt below
+    const T* h = row(5);
+    const T *It = st.It + o, *Iw = st.Iw + o;
+    const T *M = st.M, *diff = st.diff, *sigma = st.sigma, *ws = st.ws, *root = st.root, *rr = st.rr, *S = st.S;
+    const T *Z = st.Z, *Dw = st.Dw, *Sraw = st.Sraw, *St = st.St;
+    // Small loops, switches as exact identities or as row pointers chosen outside the loop: GCC
+    // does not vectorise a loop whose select on a loop-invariant switch guards a load or
+    // arithmetic (it sinks them into a branch).
+    const T k_sigma = uses_sigma ? T(1) : T(0), k_self_grad = self_grad ? T(1) : T(0);
+    const T k_self = self_off ? T(0) : T(1), k_gw = sigma_weight ? T(1) : T(0);
+    const T clamp_bound = clamp_l1 ? T(1) : std::numeric_limits<T>::infinity();
+    T* d_r = row(45);     // [c][W] (45, 46, 47)
+    T* d_sig = row(48);   // ∂/∂σ_eff
+    T* d_diff = row(49);  // ∂/∂diff
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const T Mq = M[q];
+      const T gp = sp * Mq, gg = sg * Mq;
+      const T sw = T(1) - k_self * diff[q];
+      const T sig = sigma[q];
+      T ds = 0, dd = 0;
+#pragma GCC unroll 3
+      for (int c = 0; c < 3; ++c) {
+        const T rc = rr[c * W + q];
+        const T rw = rc * sw;
+        // photo = rw/σ + log σ → ∂/∂rw = 1/σ, ∂/∂σ = 1/σ − rw/σ² (σ = 1 without uncertainty)
+        const T d_rw = gp / sig;
+        ds += k_sigma * (gp * (T(1) / sig - rw / (sig * sig)));
+        d_r[c * W + q] = d_rw * sw;
+        dd -= k_self_grad * (d_rw * rc);
+      }
+      d_sig[q] = ds;
+      d_diff[q] = dd + gg * (T(1) - k_gw * sig);
+    }
+    // residual: the L1 part to Ĩ (none above the clamp), the SSIM part to its window moments
+    for (int c = 0; c < 3; ++c) {
+      const T* dr = d_r + c * W;
+      const T *Itc = It + c * N, *Iwc = Iw + c * N;
+      T* dIc = dI + c * N;
+      COPROU_SIMD
+      for (Index q = 0; q < W; ++q) {
+        const T e = Itc[q] - Iwc[q];
+        const T sgn = e > T(0) ? T(1) : (e < T(0) ? T(-1) : T(0));
+        const T passes = std::abs(e) > clamp_bound ? T(0) : T(1);
+        dIc[q] = -(w_l1 * dr[q] * sgn) * passes;
+      }
+      if constexpr (with_ssim) {
+        const T* hc = h + c * 5 * W;
+        const T* Sc = S + c * W;
+        T *g0 = Gm + (c * 3) * W, *g1 = g0 + W, *g2 = g1 + W;
+        COPROU_SIMD
+        for (Index q = 0; q < W; ++q) {
+          T d_mx;  // ∂/∂μx: x is the target image, which has no gradient
+          detail::ssim_moment_grads(alpha * dr[q], Sc[q], hc[q] * ninth, hc[W + q] * ninth, hc[2 * W + q] * ninth,
+                                    hc[3 * W + q] * ninth, hc[4 * W + q] * ninth, C1, C2, d_mx, g0[q], g1[q], g2[q]);
+          // g0: ∂/∂μy, g1: ∂/∂E[x²] = ∂/∂E[y²], g2: ∂/∂E[xy]
+        }
+      }
+    }
+    // geometry: diff = clamp(|Z − D̃|/(Z + D̃), 0, 1)
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      T gz = 0, gd = 0;
+      detail::geometry_diff_grad(Z[q], Dw[q], d_diff[q], gz, gd);
+      dZ[q] = gz;
+      dDw[q] = gd;
+    }
+    // σ_eff = sqrt(Σ_t² + Σ̃²) (combined: ∂/∂Σ_t = Σ_t/σ, ∂/∂Σ̃ = Σ̃/σ) or Σ_t (single: 1/1);
+    // no gradient where the floor holds or outside the mask
+    T* ones = row(50);
+    std::fill_n(ones, W, T(1));
+    const T* s_floor = combined ? root : St;
+    const T* num = combined ? St : ones;
+    const T* den = combined ? root : ones;
+    const T k_combined = combined ? T(1) : T(0);
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const T above = (M[q] != T(0)) & !(s_floor[q] < floor) ? k_sigma : T(0);
+      const T clamp_ok = (Sraw[q] >= lo) & (Sraw[q] <= hi) ? k_combined : T(0);
+      dS[q] = above * (d_sig[q] * num[q] / den[q]);
+      dSraw[q] = above * clamp_ok * (d_sig[q] * ws[q] / den[q]);
+    }
+    if (dSt)
+      for (Index q = 0; q < W; ++q) dSt[q] += dS[q];
+    if constexpr (with_ssim)
+      for (int k = 0; k < 9; ++k) {
+        T* tr = t + k * N + o;
+        std::fill_n(tr, W, T(0));
+        detail::box3_row_adjoint(Gm + k * W, tr, W);
+      }
+  }
+
+  /// Row r of image b: the column adjoint of the SSIM windows into dĨ, then the bilinear and
+  /// warp backward of every valid pixel.
+  void sample_backward_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r,
+                           const PairwiseGrads<T>& g) {
+    const LossConfig& cfg = *cfg_;
+    const WarpCache<T>& w = *m.warp;
+    const Index H = w.H, W = w.W, N = H * W, o = r * W;
+    cur_W_ = W;
+    cur_H_ = H;
+    const T ninth = T(1) / T(9);
+    const T* It = &(*in.tgt_img)(b, 0, 0, 0);
+    const T* Is = &(*in.ref_img)(b, 0, 0, 0);
+    const T* Iw = &(*m.warped_img)(b, 0, 0, 0);
+    T* dI = grad_ + 9 * N;
+    if (cfg.with_ssim) {
+      T* acc = row(0);  // [3 moments][W]
+      for (int c = 0; c < 3; ++c) {
+        detail::column_adjoint_row(grad_ + c * 3 * N, N, H, W, r, 3, acc);
+        const T *s_my = acc, *s_e2 = acc + W, *s_xy = acc + 2 * W;
+        const T *px = It + c * N + o, *py = Iw + c * N + o;
+        T* gy = dI + c * N + o;
+        COPROU_SIMD
+        for (Index q = 0; q < W; ++q) gy[q] += ninth * (s_my[q] + T(2) * py[q] * s_e2[q] + px[q] * s_xy[q]);
+      }
+    }
+    const T* dDw = grad_ + 12 * N + o;
+    const T* dSraw = grad_ + 13 * N + o;
+    const T* dZ = grad_ + 14 * N + o;
+    const T* D = &(*in.tgt_depth)(b, 0, r, 0);
+    // the cell of each pixel, as forward found it (recomputed: the same arithmetic)
+    int32_t *X0 = ints(32), *Y0 = ints(33);
+    T *WX = row(34), *WY = row(35), *gix = row(3), *giy = row(4);
+    T *tix = row(36), *tiy = row(37), *tvalid = row(38), *tZ = row(39);
+    warp_math(r, D, W, tix, tiy, tvalid, tZ, X0, Y0, WX, WY);
+    std::fill_n(gix, W, T(0));
+    std::fill_n(giy, W, T(0));
+    // images, then depth, then Σ: the op-by-op term's order of the position gradients
+    for (int c = 0; c < 3; ++c) sample_grad_row(Is + c * N, H, W, X0, Y0, WX, WY, dI + c * N + o, gix, giy);
+    T *gx2 = row(40), *gy2 = row(41);
+    std::fill_n(gx2, W, T(0));
+    std::fill_n(gy2, W, T(0));
+    sample_grad_row(&(*in.ref_depth)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, dDw, gx2, gy2);
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      gix[q] += gx2[q];
+      giy[q] += gy2[q];
+    }
+    if (combined_) {
+      std::fill_n(gx2, W, T(0));
+      std::fill_n(gy2, W, T(0));
+      sample_grad_row(&(*in.ref_sigma)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, dSraw, gx2, gy2);
+      COPROU_SIMD
+      for (Index q = 0; q < W; ++q) {
+        gix[q] += gx2[q];
+        giy[q] += gy2[q];
+      }
+    }
+    // scatters into the reference depth and Σ (scalar: taps of neighbours collide)
+    T* gdep = g.ref_depth ? &(*g.ref_depth)(b, 0, 0, 0) : nullptr;
+    T* gsig = combined_ && g.ref_sigma ? &(*g.ref_sigma)(b, 0, 0, 0) : nullptr;
+    if (gdep || gsig)
+      for (Index q = 0; q < W; ++q) {
+        if (X0[q] == -2) continue;
+        if (gdep) detail::bilinear_scatter(gdep, H, W, X0[q], Y0[q], WX[q], WY[q], dDw[q]);
+        if (gsig) detail::bilinear_scatter(gsig, H, W, X0[q], Y0[q], WX[q], WY[q], dSraw[q]);
+      }
+    // the warp's backward (as warp_pixel_backward)
+    T* gD = g.tgt_depth ? &(*g.tgt_depth)(b, 0, r, 0) : nullptr;
+    if (!gD && !g.pose) return;
+    const Camera c = cam_;  // a local copy: the stores below cannot alias it
+    const T min_depth = static_cast<T>(cfg.warp.min_depth);
+    const bool official = cfg.warp.sampling == Sampling::official;
+    const T sx = official ? T(W) / T(W - 1) : T(1), sy = official ? T(H) / T(H - 1) : T(1);
+    const T yf = T(r);
+    const T ry0 = c.Ki[1] * yf + c.Ki[2], ry1 = c.Ki[4] * yf + c.Ki[5], ry2 = c.Ki[7] * yf + c.Ki[8];
+    T* dd = row(42);
+    T* pr = row(45);  // 6 rows: pose partials per pixel
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const bool ok = tvalid[q] != T(0);
+      const T gxq = ok ? gix[q] : T(0), gyq = ok ? giy[q] : T(0), gZ = ok ? dZ[q] : T(0);
+      const T xf = T(q);
+      const T ray0 = c.Ki[0] * xf + ry0, ray1 = c.Ki[3] * xf + ry1, ray2 = c.Ki[6] * xf + ry2;
+      const T X0f = D[q] * ray0, X1f = D[q] * ray1, X2f = D[q] * ray2;
+      const T p0 = c.R[0] * X0f + c.R[1] * X1f + c.R[2] * X2f + c.t[0];
+      const T p1 = c.R[3] * X0f + c.R[4] * X1f + c.R[5] * X2f + c.t[1];
+      const T p2 = c.R[6] * X0f + c.R[7] * X1f + c.R[8] * X2f + c.t[2];
+      const T a = c.K[0] * p0 + c.K[1] * p1 + c.K[2] * p2;
+      const T bb = c.K[3] * p0 + c.K[4] * p1 + c.K[5] * p2;
+      const T cc = c.K[6] * p0 + c.K[7] * p1 + c.K[8] * p2;
+      const bool clamped = !(cc >= min_depth);
+      const T z = clamped ? min_depth : cc;
+      // u = a/Z, v = b/Z: ∂u/∂X' = K₀/Z − a/Z²·∂Z/∂X', ∂Z/∂X' = K₂ (0 when clamped)
+      const T dz0 = clamped ? T(0) : c.K[6], dz1 = clamped ? T(0) : c.K[7], dz2 = clamped ? T(0) : c.K[8];
+      const T au = a / (z * z), bv = bb / (z * z);
+      const T fx = gxq * sx, fy = gyq * sy;
+      const T g0 = fx * (c.K[0] / z - au * dz0) + fy * (c.K[3] / z - bv * dz0) + gZ * dz0;
+      const T g1 = fx * (c.K[1] / z - au * dz1) + fy * (c.K[4] / z - bv * dz1) + gZ * dz1;
+      const T g2 = fx * (c.K[2] / z - au * dz2) + fy * (c.K[5] / z - bv * dz2) + gZ * dz2;
+      // X' = R(D·ray) + t
+      const T Rr0 = c.R[0] * ray0 + c.R[1] * ray1 + c.R[2] * ray2;
+      const T Rr1 = c.R[3] * ray0 + c.R[4] * ray1 + c.R[5] * ray2;
+      const T Rr2 = c.R[6] * ray0 + c.R[7] * ray1 + c.R[8] * ray2;
+      dd[q] = g0 * Rr0 + g1 * Rr1 + g2 * Rr2;
+      pr[q] = g0;
+      pr[W + q] = g1;
+      pr[2 * W + q] = g2;
+#pragma GCC unroll 3
+      for (int k = 0; k < 3; ++k) {
+        const T* d = c.dR[k];
+        pr[(3 + k) * W + q] = g0 * (d[0] * X0f + d[1] * X1f + d[2] * X2f) + g1 * (d[3] * X0f + d[4] * X1f + d[5] * X2f) +
+                              g2 * (d[6] * X0f + d[7] * X1f + d[8] * X2f);
+      }
+    }
+    if (gD)
+      for (Index q = 0; q < W; ++q) gD[q] += dd[q];
+    if (g.pose) {
+      double* partial = &row_partials_[static_cast<size_t>(b * H + r) * 6];
+      for (int k = 0; k < 6; ++k) {
+        double acc = 0;
+        const T* p = pr + k * W;
+        for (Index q = 0; q < W; ++q) acc += static_cast<double>(p[q]);  // pixel order
+        partial[k] += acc;
+      }
+    }
+  }
+
+  const LossConfig* cfg_ = nullptr;
+  bool combined_ = false;
+  T sp_ = 0, sg_ = 0;
+  T* grad_ = nullptr;
+  T* rows_ = nullptr;
+  Index cur_W_ = 0, cur_H_ = 0;
+  Camera cam_{};
+  std::vector<double> row_partials_;
+};
+
+}  // namespace coprou

@@ -1,0 +1,212 @@
+// The fused pairwise kernel (loss/fused.hpp) against the op-by-op term it replaces
+// (loss/pairwise.hpp, the oracle: gradient-checked in test_loss_ops, parity-checked against the
+// released code in test_loss_parity). Double: every value and every gradient to 1e-10 under
+// every preset and switch; float: within 1e-4 of double; thread count: identical bytes.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <cstring>
+#include <string>
+#include <vector>
+
+#include "coprou/core/parallel.hpp"
+#include "loss_fixtures.hpp"
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+using namespace coprou;
+
+namespace {
+
+template <typename T>
+struct Run {
+  LossValues values;
+  fixtures::ObjectiveData<T> data;
+  bool all_fused = true;
+};
+
+template <typename T>
+fixtures::ObjectiveData<T> cast_data(const fixtures::ObjectiveData<double>& d) {
+  fixtures::ObjectiveData<T> f;
+  f.tgt_img = cast_tensor<T>(d.tgt_img);
+  f.tgt_depth = cast_tensor<T>(d.tgt_depth);
+  f.tgt_sigma = cast_tensor<T>(d.tgt_sigma);
+  f.K = cast_tensor<T>(d.K);
+  for (size_t k = 0; k < d.ref_img.size(); ++k) {
+    f.ref_img.push_back(cast_tensor<T>(d.ref_img[k]));
+    f.ref_depth.push_back(cast_tensor<T>(d.ref_depth[k]));
+    f.ref_sigma.push_back(cast_tensor<T>(d.ref_sigma[k]));
+    f.pose.push_back(cast_tensor<T>(d.pose[k]));
+    f.pose_inv.push_back(cast_tensor<T>(d.pose_inv[k]));
+  }
+  return f;
+}
+
+/// forward + backward (d_total = 1.3, to see the scale pass through) with cfg.fused as given.
+template <typename T>
+Run<T> run(LossConfig cfg, bool fused, const fixtures::ObjectiveData<double>& in) {
+  cfg.fused = fused;
+  Run<T> r;
+  r.data = cast_data<T>(in);
+  Objective<T> objective(cfg);
+  r.values = objective.forward(r.data.inputs());
+  for (size_t i = 0; i < r.values.terms.size(); ++i) r.all_fused = r.all_fused && objective.term(i).fused();
+  auto g = r.data.zero_grads(cfg.uses_sigma());
+  objective.backward(g, 1.3);
+  return r;
+}
+
+/// max|a − b| / max(max|b|, floor) over a tensor pair.
+template <typename TA, typename TB>
+double rel_diff(const TA& a, const TB& b, double floor = 1e-300) {
+  REQUIRE(a.size() == b.size());
+  double num = 0, den = floor;
+  for (Index i = 0; i < a.size(); ++i) {
+    num = std::max(num, std::abs(double(a.data()[i]) - double(b.data()[i])));
+    den = std::max(den, std::abs(double(b.data()[i])));
+  }
+  return num / den;
+}
+
+template <typename T>
+void compare(const Run<T>& got, const Run<double>& want, double value_tol, double grad_tol, bool with_sigma) {
+  auto close = [&](const char* name, double a, double b) {
+    INFO(name << ": got " << a << ", expected " << b);
+    CHECK(std::abs(a - b) <= value_tol * std::max(1.0, std::abs(b)));
+  };
+  close("photometric", got.values.photometric, want.values.photometric);
+  close("geometry", got.values.geometry, want.values.geometry);
+  close("total", got.values.total, want.values.total);
+  REQUIRE(got.values.terms.size() == want.values.terms.size());
+  for (size_t t = 0; t < got.values.terms.size(); ++t) {
+    const PairwiseStats &a = got.values.terms[t].stats, &b = want.values.terms[t].stats;
+    INFO("term " << t);
+    CHECK(a.photo_mean.taken == b.photo_mean.taken);
+    CHECK(a.geo_mean.taken == b.geo_mean.taken);
+    CHECK(a.photo_mean.mask_count == b.photo_mean.mask_count);
+    CHECK(a.valid_inbounds == b.valid_inbounds);
+    close("term photometric", a.photometric, b.photometric);
+    close("term geometry", a.geometry, b.geometry);
+  }
+  auto grad = [&](const std::string& name, const auto& a, const auto& b) {
+    const double d = rel_diff(a, b);
+    INFO("d total / d " << name << ": max|Δ|/max|g| = " << d);
+    CHECK(d <= grad_tol);
+  };
+  grad("tgt_depth", got.data.d_tgt_depth, want.data.d_tgt_depth);
+  if (with_sigma) grad("tgt_sigma", got.data.d_tgt_sigma, want.data.d_tgt_sigma);
+  for (size_t k = 0; k < got.data.d_pose.size(); ++k) {
+    const std::string s = std::to_string(k);
+    grad("ref_depth_" + s, got.data.d_ref_depth[k], want.data.d_ref_depth[k]);
+    if (with_sigma) grad("ref_sigma_" + s, got.data.d_ref_sigma[k], want.data.d_ref_sigma[k]);
+    grad("pose_" + s, got.data.d_pose[k], want.data.d_pose[k]);
+    grad("pose_inv_" + s, got.data.d_pose_inv[k], want.data.d_pose_inv[k]);
+  }
+}
+
+struct Case {
+  std::string label;
+  std::string preset;
+  std::vector<std::pair<std::string, std::string>> set;
+};
+
+std::vector<Case> cases() {
+  std::vector<Case> c;
+  for (const auto& p : LossConfig::preset_names()) c.push_back({p, p, {{"masked_mean", "plain"}}});
+  for (const auto& p : LossConfig::preset_names()) c.push_back({p + " (own mask rule)", p, {}});
+  c.push_back({"constant self mask, no SSIM", "coprou-official", {{"self_mask", "constant"}, {"with_ssim", "off"}}});
+  c.push_back({"self mask with gradient, L1 clamp", "coprou-paper", {{"self_mask", "with_gradient"}, {"clamp_l1", "on"}}});
+  c.push_back({"no auto-mask, exact sampling", "coprou-official", {{"auto_mask", "off"}, {"sampling", "exact"}}});
+  c.push_back({"sigma clamp and floor", "coprou-official", {{"sigma_eff_min", "0.5"}, {"masked_mean", "plain"}}});
+  c.push_back({"single with floor", "single-uncertainty", {{"sigma_eff_min", "0.4"}, {"masked_mean", "plain"}}});
+  c.push_back({"axis-angle, alpha, C1/C2", "coprou-official",
+               {{"rotation", "axis_angle"}, {"alpha", "0.6"}, {"ssim_c1", "0.001"}, {"ssim_c2", "0.002"}}});
+  c.push_back({"3-level pyramid", "coprou-official", {{"scales", "3"}, {"masked_mean", "plain"}}});
+  return c;
+}
+
+LossConfig config_of(const Case& c) {
+  LossConfig cfg = LossConfig::preset_config(c.preset);
+  for (const auto& kv : c.set) cfg.set(kv.first, kv.second);
+  return cfg;
+}
+
+}  // namespace
+
+TEST_CASE("fused pairwise kernel == op-by-op terms in double, every preset and switch", "[objective][fused]") {
+  struct Size {
+    Index B, H, W;
+    uint64_t seed;
+  };
+  // 3×2 and 2×3: reflection windows that overlap both borders; 16×24: the inner loops
+  for (const Size& s : {Size{2, 9, 11, 41}, Size{1, 3, 2, 42}, Size{1, 2, 3, 43}, Size{2, 16, 24, 44}}) {
+    const auto d = fixtures::random_inputs(s.seed, s.B, s.H, s.W);
+    for (const Case& c : cases()) {
+      LossConfig cfg = config_of(c);
+      if (cfg.scales > 1 && (s.H < 8 || s.W < 8)) continue;
+      INFO(c.label << ", " << s.B << "x" << s.H << "x" << s.W);
+      const Run<double> ref = run<double>(cfg, false, d);
+      const Run<double> got = run<double>(cfg, true, d);
+      CHECK(got.all_fused);
+      CHECK_FALSE(ref.all_fused);
+      REQUIRE(std::isfinite(ref.values.total));
+      compare(got, ref, 1e-12, 1e-10, cfg.uses_sigma());
+    }
+  }
+}
+
+TEST_CASE("fused kernel in float: within 1e-4 of double", "[objective][fused]") {
+  const auto d = fixtures::random_inputs(45, 2, 16, 24);
+  for (const char* preset : {"coprou-official", "sc-depth"}) {
+    LossConfig cfg = LossConfig::preset_config(preset);
+    cfg.masked_mean.rule = MaskedMeanRule::plain;
+    INFO(preset);
+    const Run<double> ref = run<double>(cfg, false, d);
+    const Run<float> got = run<float>(cfg, true, d);
+    CHECK(got.all_fused);
+    compare(got, ref, 1e-4, 1e-4, cfg.uses_sigma());
+  }
+}
+
+#ifdef _OPENMP
+TEST_CASE("fused kernel: the same bytes with 1 and 2 threads", "[objective][fused][threads]") {
+  const auto d = fixtures::random_inputs(46, 2, 20, 28);
+  const LossConfig cfg = LossConfig::preset_config("coprou-official");
+  auto bytes = [&](int threads) {
+    const int saved = omp_get_max_threads();
+    omp_set_num_threads(threads);
+    Run<float> r = run<float>(cfg, true, d);
+    omp_set_num_threads(saved);
+    std::vector<float> all;
+    auto put = [&](const Tensor4<float>& t) { all.insert(all.end(), t.data(), t.data() + t.size()); };
+    put(r.data.d_tgt_depth);
+    put(r.data.d_tgt_sigma);
+    for (size_t k = 0; k < 2; ++k) {
+      put(r.data.d_ref_depth[k]);
+      put(r.data.d_ref_sigma[k]);
+      all.insert(all.end(), r.data.d_pose[k].data(), r.data.d_pose[k].data() + 6 * r.data.d_pose[k].dimension(0));
+    }
+    all.push_back(static_cast<float>(r.values.total));
+    return all;
+  };
+  const auto one = bytes(1), two = bytes(2);
+  REQUIRE(one.size() == two.size());
+  CHECK(std::memcmp(one.data(), two.data(), one.size() * sizeof(float)) == 0);
+}
+#endif
+
+TEST_CASE("a user term keeps the op-by-op path (it reads the term's maps)", "[objective][fused]") {
+  struct Probe : ObjectiveTerm<double> {
+    std::string name() const override { return "probe"; }
+    double forward(const PairView<double>& p) override { return p.term->sigma_eff.size() > 0 ? 1.0 : 0.0; }
+    void backward(const PairView<double>&, double, const PairwiseGrads<double>&) override {}
+  };
+  const auto d = fixtures::random_inputs(47, 1, 8, 10);
+  Objective<double> objective(LossConfig::preset_config("coprou-official"));
+  objective.add_term(std::make_shared<Probe>());
+  const LossValues v = objective.forward(d.inputs());
+  CHECK_FALSE(objective.term(0).fused());
+  REQUIRE(v.custom.size() == 1);
+  CHECK(v.custom[0].value == 4.0);  // every pair saw its σ_eff map
+}
