@@ -21,6 +21,13 @@
 #else
 #define COPROU_INLINE inline
 #endif
+/// `omp simd` on a loop whose iterations are independent (the vectoriser then skips its alias
+/// run-time checks and cost doubts); nothing without OpenMP.
+#if defined(_OPENMP)
+#define COPROU_SIMD _Pragma("omp simd")
+#else
+#define COPROU_SIMD
+#endif
 
 namespace coprou {
 

@@ -32,12 +32,6 @@
 #include "coprou/loss/pair_io.hpp"
 #include "coprou/loss/ssim.hpp"
 
-#if defined(_OPENMP)
-#define COPROU_SIMD _Pragma("omp simd")
-#else
-#define COPROU_SIMD
-#endif
-
 namespace coprou {
 
 /// The maps the fused term writes (owned by the PairwiseTerm, so `term.warp` and `term.mask`
@@ -654,10 +648,14 @@ class FusedPairwise {
     if (g.pose) {
       double* partial = &row_partials_[static_cast<size_t>(b * H + r) * 6];
       for (int k = 0; k < 6; ++k) {
-        double acc = 0;
+        // four interleaved double sums (a fixed order: thread-count independent), not one chain
+        double acc[4] = {0, 0, 0, 0};
         const T* p = pr + k * W;
-        for (Index q = 0; q < W; ++q) acc += static_cast<double>(p[q]);  // pixel order
-        partial[k] += acc;
+        Index q = 0;
+        for (; q + 4 <= W; q += 4)
+          for (int j = 0; j < 4; ++j) acc[j] += static_cast<double>(p[q + j]);
+        for (; q < W; ++q) acc[0] += static_cast<double>(p[q]);
+        partial[k] += (acc[0] + acc[1]) + (acc[2] + acc[3]);
       }
     }
   }

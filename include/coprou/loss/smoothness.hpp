@@ -33,31 +33,41 @@ double smoothness_forward(const Tensor4<T>& depth, const Tensor4<T>& img, Smooth
   // one image per task, its two sums kept apart and added in image order: thread-count independent
   std::vector<double> partial(static_cast<size_t>(2 * B), 0.0);
   parallel_for(B, [&](int64_t b) {
-    double sx = 0, sy = 0;
+    const Index N = H * W;
+    const T* D = &depth(b, 0, 0, 0);
     double m = 0;
-    for (Index i = 0; i < H * W; ++i) m += static_cast<double>((&depth(b, 0, 0, 0))[i]);
-    m /= static_cast<double>(H * W);
+    for (Index i = 0; i < N; ++i) m += static_cast<double>(D[i]);
+    m /= static_cast<double>(N);
     cache.mean_depth[b] = m;
     const T denom = static_cast<T>(m + eps);
-    for (Index y = 0; y < H; ++y)
-      for (Index x = 0; x < W; ++x) cache.norm_depth(b, 0, y, x) = depth(b, 0, y, x) / denom;
-    for (Index y = 0; y < H; ++y)
-      for (Index x = 0; x < W; ++x) {
-        if (x + 1 < W) {
-          T g = 0;
-          for (Index c = 0; c < C; ++c) g += std::abs(img(b, c, y, x) - img(b, c, y, x + 1));
-          const T w = std::exp(-g / T(C));
-          cache.weight_x(b, 0, y, x) = w;
-          sx += static_cast<double>(std::abs(cache.norm_depth(b, 0, y, x) - cache.norm_depth(b, 0, y, x + 1)) * w);
-        }
-        if (y + 1 < H) {
-          T g = 0;
-          for (Index c = 0; c < C; ++c) g += std::abs(img(b, c, y, x) - img(b, c, y + 1, x));
-          const T w = std::exp(-g / T(C));
-          cache.weight_y(b, 0, y, x) = w;
-          sy += static_cast<double>(std::abs(cache.norm_depth(b, 0, y, x) - cache.norm_depth(b, 0, y + 1, x)) * w);
-        }
+    T* nd = &cache.norm_depth(b, 0, 0, 0);
+    for (Index i = 0; i < N; ++i) nd[i] = D[i] / denom;
+    const T* I = &img(b, 0, 0, 0);
+    double sx = 0, sy = 0;
+    // row by row: the exponent −mean_c|∂I|, then e^· through Eigen's vectorised exp, then the sums
+    for (Index y = 0; y < H; ++y) {
+      T* wx = &cache.weight_x(b, 0, y, 0);
+      for (Index x = 0; x + 1 < W; ++x) {
+        T g = 0;
+        for (Index c = 0; c < C; ++c) g += std::abs(I[c * N + y * W + x] - I[c * N + y * W + x + 1]);
+        wx[x] = -g / T(C);
       }
+      Eigen::Map<Eigen::Array<T, Eigen::Dynamic, 1>> ax(wx, W - 1);
+      ax = ax.exp();
+      const T* d0 = nd + y * W;
+      for (Index x = 0; x + 1 < W; ++x) sx += static_cast<double>(std::abs(d0[x] - d0[x + 1]) * wx[x]);
+      if (y + 1 == H) continue;
+      T* wy = &cache.weight_y(b, 0, y, 0);
+      for (Index x = 0; x < W; ++x) {
+        T g = 0;
+        for (Index c = 0; c < C; ++c) g += std::abs(I[c * N + y * W + x] - I[c * N + (y + 1) * W + x]);
+        wy[x] = -g / T(C);
+      }
+      Eigen::Map<Eigen::Array<T, Eigen::Dynamic, 1>> ay(wy, W);
+      ay = ay.exp();
+      const T* d1 = nd + (y + 1) * W;
+      for (Index x = 0; x < W; ++x) sy += static_cast<double>(std::abs(d0[x] - d1[x]) * wy[x]);
+    }
     partial[size_t(2 * b)] = sx;
     partial[size_t(2 * b + 1)] = sy;
   });
@@ -77,25 +87,33 @@ void smoothness_backward(const Tensor4<T>& depth, const SmoothnessCache<T>& cach
   const double kx = d_value / static_cast<double>(B * H * (W - 1));
   const double ky = d_value / static_cast<double>(B * (H - 1) * W);
   parallel_for(B, [&](int64_t b) {  // one image per task: disjoint rows of d_depth
-    double* g = thread_buffer<double, ThreadBufferSlot::smoothness>(H * W);  // ∂s/∂d for one image
-    std::fill_n(g, H * W, 0.0);
+    // ∂s/∂d for one image, then the x and y terms' per-edge values of one row: s = k·w·sign(Δd)
+    double* g = thread_buffer<double, ThreadBufferSlot::smoothness>(H * W + 3 * W);
+    double *ex = g + H * W, *ey = ex + W, *ey_prev = ey + W;
+    const T* nd = &cache.norm_depth(b, 0, 0, 0);
     auto sgn = [](T v) { return v > T(0) ? 1.0 : (v < T(0) ? -1.0 : 0.0); };
-    for (Index y = 0; y < H; ++y)
-      for (Index x = 0; x < W; ++x) {
-        const T d0 = cache.norm_depth(b, 0, y, x);
-        if (x + 1 < W) {
-          const double s =
-              kx * static_cast<double>(cache.weight_x(b, 0, y, x)) * sgn(d0 - cache.norm_depth(b, 0, y, x + 1));
-          g[y * W + x] += s;
-          g[y * W + x + 1] -= s;
-        }
-        if (y + 1 < H) {
-          const double s =
-              ky * static_cast<double>(cache.weight_y(b, 0, y, x)) * sgn(d0 - cache.norm_depth(b, 0, y + 1, x));
-          g[y * W + x] += s;
-          g[(y + 1) * W + x] -= s;
-        }
+    std::fill_n(ey_prev, W, 0.0);
+    for (Index y = 0; y < H; ++y) {
+      const T *d0 = nd + y * W, *wx = &cache.weight_x(b, 0, y, 0);
+      for (Index x = 0; x + 1 < W; ++x) ex[x] = kx * static_cast<double>(wx[x]) * sgn(d0[x] - d0[x + 1]);
+      if (y + 1 < H) {
+        const T *d1 = nd + (y + 1) * W, *wy = &cache.weight_y(b, 0, y, 0);
+        for (Index x = 0; x < W; ++x) ey[x] = ky * static_cast<double>(wy[x]) * sgn(d0[x] - d1[x]);
+      } else {
+        std::fill_n(ey, W, 0.0);
       }
+      // each pixel's terms in the order the edges were once visited: −(edge above), −(edge to the
+      // left), +(its own x edge), +(its own y edge)
+      double* gr = g + y * W;
+      for (Index x = 0; x < W; ++x) {
+        double v = 0.0 - ey_prev[x];
+        if (x > 0) v -= ex[x - 1];
+        if (x + 1 < W) v += ex[x];
+        v += ey[x];
+        gr[x] = v;
+      }
+      std::swap(ey, ey_prev);
+    }
     // forward: d_i = D_i / (m + ε), m = ΣD/N → ∂L/∂D_j = g_j/(m+ε) − Σ_i g_i D_i / ((m+ε)² N)
     const double denom = cache.mean_depth[b] + eps;
     double dot = 0;

@@ -32,7 +32,8 @@ inline Index reflect_index(Index i, Index n) { return i < 0 ? -i : (i >= n ? 2 *
 template <typename T>
 void box3_row(const T* a, T* out, Index n) {
   out[0] = a[1] + a[0] + a[1];
-  for (Index q = 1; q + 1 < n; ++q) out[q] = a[q - 1] + a[q] + a[q + 1];
+  COPROU_SIMD
+  for (Index q = 1; q < n - 1; ++q) out[q] = a[q - 1] + a[q] + a[q + 1];
   out[n - 1] = a[n - 2] + a[n - 1] + a[n - 2];
 }
 
@@ -63,6 +64,7 @@ template <typename T>
 void ssim_window_sums(const T* a0, const T* a1, const T* a2, const T* b0, const T* b1, const T* b2, Index W, T* v,
                       T* h) {
   T *vx = v, *vy = v + W, *vxx = v + 2 * W, *vyy = v + 3 * W, *vxy = v + 4 * W;
+  COPROU_SIMD
   for (Index q = 0; q < W; ++q) {
     vx[q] = a0[q] + a1[q] + a2[q];
     vy[q] = b0[q] + b1[q] + b2[q];
