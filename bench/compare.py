@@ -13,6 +13,7 @@ convolutions as they were before Winograd) and prints coprou's speed-up over it.
 """
 import argparse
 import json
+import shlex
 import os
 import statistics
 import subprocess
@@ -96,6 +97,8 @@ def main():
     ap.add_argument("--only", default="", help="comma-separated benchmark names: " + ", ".join(BENCHES))
     ap.add_argument("--json", default="", help="also write every measurement to this file")
     ap.add_argument("--baseline-conv", default="", help="also time coprou-bench --conv THIS (e.g. im2col)")
+    ap.add_argument("--baseline", default="", help="also time coprou-bench with these extra arguments "
+                    "(e.g. '--fused 0': the objective op by op; loss and train-step benchmarks)")
     a = ap.parse_args()
     names = [n for n in a.only.split(",") if n] or list(BENCHES)
     for n in names:
@@ -108,6 +111,7 @@ def main():
     if py is None:
         sys.exit("compare.py: no python3 with torch and torchvision (Debian: python3-torch python3-torchvision)")
     threads = ["--threads", str(a.threads)]
+    baseline = shlex.split(a.baseline) + (["--conv", a.baseline_conv] if a.baseline_conv else [])
     records, ratios, speedups = [], {n: [] for n in names}, {n: [] for n in names}
     for r in range(a.rounds):
         for n in names:
@@ -119,10 +123,10 @@ def main():
             ratios[n].append(ratio)
             extra = ""
             record = {"round": r + 1, "bench": n, "load": load, "coprou": ours, "pytorch": theirs}
-            if a.baseline_conv:
-                base = run_json([bench] + ours_args + threads + ["--conv", a.baseline_conv])
+            if baseline:
+                base = run_json([bench] + ours_args + threads + baseline)
                 speedups[n].append(base["median_ms"] / ours["median_ms"])
-                extra = "  coprou --conv %s %9.1f ms (%.2fx)" % (a.baseline_conv, base["median_ms"], speedups[n][-1])
+                extra = "  coprou %s %9.1f ms (%.2fx)" % (" ".join(baseline), base["median_ms"], speedups[n][-1])
                 record["coprou_baseline"] = base
             print("round %d  %-18s coprou %9.1f ms  pytorch %9.1f ms  pytorch/coprou %5.2f  load %.2f%s"
                   % (r + 1, n, ours["median_ms"], theirs["median_ms"], ratio, load, extra), flush=True)
@@ -131,9 +135,9 @@ def main():
     for n in names:
         print("  %-18s pytorch/coprou %5.2f  (rounds: %s)" % (n, statistics.median(ratios[n]),
                                                             " ".join("%.2f" % x for x in ratios[n])))
-        if a.baseline_conv:
-            print("  %-18s speed-up over --conv %s %5.2f  (rounds: %s)" % (
-                n, a.baseline_conv, statistics.median(speedups[n]), " ".join("%.2f" % x for x in speedups[n])))
+        if baseline:
+            print("  %-18s speed-up over %s %5.2f  (rounds: %s)" % (
+                n, " ".join(baseline), statistics.median(speedups[n]), " ".join("%.2f" % x for x in speedups[n])))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(records, f, indent=1)

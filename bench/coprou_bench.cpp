@@ -267,12 +267,13 @@ int loss(int argc, char** argv) {
 
 int train_step(int argc, char** argv) {
   const auto a = parse(argc, argv, {"batch", "width", "height", "depth-width", "pose-width", "preset", "scales",
-                                    "repeats", "threads"});
+                                    "repeats", "threads", "fused"});
   const long B = get(a, "batch", 4), W = get(a, "width", 104), H = get(a, "height", 32);
   const double dw = get_real(a, "depth-width", 0.25), pw = get_real(a, "pose-width", 0.25);
   const int threads = set_threads(get(a, "threads", 2));
   LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-paper");
   cfg.scales = static_cast<int>(get(a, "scales", 3));
+  cfg.fused = !a.count("fused") || a.at("fused") != "0";
   train::VoModel<float> model(dw, pw);
   bench::init_weights(model, 5);
   Rng rng(5);  // the images of bench/train_step_torch.py (its port of coprou::Rng)
@@ -298,6 +299,7 @@ int train_step(int argc, char** argv) {
   extra["pose_width"] = pw;
   extra["preset"] = cfg.preset;
   extra["scales"] = cfg.scales;
+  extra["fused"] = cfg.fused;
   report("train-step", B, W, H, threads, ms, extra);
   return 0;
 }

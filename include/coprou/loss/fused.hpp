@@ -32,6 +32,34 @@
 #include "coprou/loss/pair_io.hpp"
 #include "coprou/loss/ssim.hpp"
 
+// The four taps of pixel q's bilinear cell in `plane` (x0 = −2 marks an invalid pixel; taps
+// outside the image read 0), gathered at clamped indices so that the loads are unconditional.
+// A macro of locals, not a helper returning a struct: GCC vectorises the masks only so.
+#define COPROU_FUSED_TAPS(plane, X0, Y0, q)                                             \
+  const int32_t x0 = X0[q], y0 = Y0[q];                                                 \
+  const bool ok = x0 != -2;                                                             \
+  const bool inx0 = x0 >= 0, inx1 = x0 + 1 < Wi, iny0 = y0 >= 0, iny1 = y0 + 1 < Hi;     \
+  const int32_t cx0 = inx0 ? x0 : 0, cx1 = inx1 ? x0 + 1 : Wi - 1;                      \
+  const int32_t cy0 = (iny0 ? y0 : 0) * Wi, cy1 = (iny1 ? y0 + 1 : Hi - 1) * Wi;        \
+  const T v00 = (ok && iny0 && inx0) ? plane[cy0 + cx0] : T(0);                         \
+  const T v01 = (ok && iny0 && inx1) ? plane[cy0 + cx1] : T(0);                         \
+  const T v10 = (ok && iny1 && inx0) ? plane[cy1 + cx0] : T(0);                         \
+  const T v11 = (ok && iny1 && inx1) ? plane[cy1 + cx1] : T(0)
+
+// The warp of pixel q of the row (camera `c`, ry0..2 = the row's part of K⁻¹p): the ray K⁻¹p,
+// X = D·ray, X' = RX + t (p0..2) and (a, b, c) = KX' (a, bb, cc). A macro of locals, shared by
+// the forward and the backward row loops, so that both compute the same bits and vectorise.
+#define COPROU_FUSED_PROJECT(D, q)                                                       \
+  const T xf = static_cast<T>(static_cast<int32_t>(q));                                  \
+  const T ray0 = c.Ki[0] * xf + ry0, ray1 = c.Ki[3] * xf + ry1, ray2 = c.Ki[6] * xf + ry2; \
+  const T X0f = D[q] * ray0, X1f = D[q] * ray1, X2f = D[q] * ray2;                       \
+  const T p0 = c.R[0] * X0f + c.R[1] * X1f + c.R[2] * X2f + c.t[0];                      \
+  const T p1 = c.R[3] * X0f + c.R[4] * X1f + c.R[5] * X2f + c.t[1];                      \
+  const T p2 = c.R[6] * X0f + c.R[7] * X1f + c.R[8] * X2f + c.t[2];                      \
+  const T a = c.K[0] * p0 + c.K[1] * p1 + c.K[2] * p2;                                   \
+  const T bb = c.K[3] * p0 + c.K[4] * p1 + c.K[5] * p2;                                  \
+  const T cc = c.K[6] * p0 + c.K[7] * p1 + c.K[8] * p2
+
 namespace coprou {
 
 /// The maps the fused term writes (owned by the PairwiseTerm, so `term.warp` and `term.mask`
@@ -171,14 +199,7 @@ class FusedPairwise {
     const T ry0 = c.Ki[1] * yf + c.Ki[2], ry1 = c.Ki[4] * yf + c.Ki[5], ry2 = c.Ki[7] * yf + c.Ki[8];
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
-      const T xf = static_cast<T>(static_cast<int32_t>(q));
-      const T X0f = D[q] * (c.Ki[0] * xf + ry0), X1f = D[q] * (c.Ki[3] * xf + ry1), X2f = D[q] * (c.Ki[6] * xf + ry2);
-      const T p0 = c.R[0] * X0f + c.R[1] * X1f + c.R[2] * X2f + c.t[0];
-      const T p1 = c.R[3] * X0f + c.R[4] * X1f + c.R[5] * X2f + c.t[1];
-      const T p2 = c.R[6] * X0f + c.R[7] * X1f + c.R[8] * X2f + c.t[2];
-      const T a = c.K[0] * p0 + c.K[1] * p1 + c.K[2] * p2;
-      const T bb = c.K[3] * p0 + c.K[4] * p1 + c.K[5] * p2;
-      const T cc = c.K[6] * p0 + c.K[7] * p1 + c.K[8] * p2;
+      COPROU_FUSED_PROJECT(D, q);
       const T z = cc >= min_depth ? cc : min_depth;  // NaN clamps too
       const T u = a / z, v = bb / z;
       T px, py;
@@ -221,15 +242,7 @@ class FusedPairwise {
     const int32_t Wi = static_cast<int32_t>(W), Hi = static_cast<int32_t>(H);
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
-      const int32_t x0 = X0[q], y0 = Y0[q];
-      const bool ok = x0 != -2;
-      const bool inx0 = x0 >= 0, inx1 = x0 + 1 < Wi, iny0 = y0 >= 0, iny1 = y0 + 1 < Hi;
-      const int32_t cx0 = inx0 ? x0 : 0, cx1 = inx1 ? x0 + 1 : Wi - 1;
-      const int32_t cy0 = (iny0 ? y0 : 0) * Wi, cy1 = (iny1 ? y0 + 1 : Hi - 1) * Wi;
-      const T v00 = (ok && iny0 && inx0) ? plane[cy0 + cx0] : T(0);
-      const T v01 = (ok && iny0 && inx1) ? plane[cy0 + cx1] : T(0);
-      const T v10 = (ok && iny1 && inx0) ? plane[cy1 + cx0] : T(0);
-      const T v11 = (ok && iny1 && inx1) ? plane[cy1 + cx1] : T(0);
+      COPROU_FUSED_TAPS(plane, X0, Y0, q);
       const T wx = WX[q], wy = WY[q];
       const T s = (T(1) - wy) * ((T(1) - wx) * v00 + wx * v01) + wy * ((T(1) - wx) * v10 + wx * v11);
       out[q] = ok ? s : T(0);
@@ -242,15 +255,7 @@ class FusedPairwise {
     const int32_t Wi = static_cast<int32_t>(W), Hi = static_cast<int32_t>(H);
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
-      const int32_t x0 = X0[q], y0 = Y0[q];
-      const bool ok = x0 != -2;
-      const bool inx0 = x0 >= 0, inx1 = x0 + 1 < Wi, iny0 = y0 >= 0, iny1 = y0 + 1 < Hi;
-      const int32_t cx0 = inx0 ? x0 : 0, cx1 = inx1 ? x0 + 1 : Wi - 1;
-      const int32_t cy0 = (iny0 ? y0 : 0) * Wi, cy1 = (iny1 ? y0 + 1 : Hi - 1) * Wi;
-      const T v00 = (ok && iny0 && inx0) ? plane[cy0 + cx0] : T(0);
-      const T v01 = (ok && iny0 && inx1) ? plane[cy0 + cx1] : T(0);
-      const T v10 = (ok && iny1 && inx0) ? plane[cy1 + cx0] : T(0);
-      const T v11 = (ok && iny1 && inx1) ? plane[cy1 + cx1] : T(0);
+      COPROU_FUSED_TAPS(plane, X0, Y0, q);
       const T wx = WX[q], wy = WY[q], g = ok ? go[q] : T(0);
       gx[q] += g * ((T(1) - wy) * (v01 - v00) + wy * (v11 - v10));
       gy[q] += g * ((T(1) - wx) * (v10 - v00) + wx * (v11 - v01));
@@ -568,24 +573,18 @@ class FusedPairwise {
     // images, then depth, then Σ: the op-by-op term's order of the position gradients
     for (int c = 0; c < 3; ++c) sample_grad_row(Is + c * N, H, W, X0, Y0, WX, WY, dI + c * N + o, gix, giy);
     T *gx2 = row(40), *gy2 = row(41);
-    std::fill_n(gx2, W, T(0));
-    std::fill_n(gy2, W, T(0));
-    sample_grad_row(&(*in.ref_depth)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, dDw, gx2, gy2);
-    COPROU_SIMD
-    for (Index q = 0; q < W; ++q) {
-      gix[q] += gx2[q];
-      giy[q] += gy2[q];
-    }
-    if (combined_) {
+    auto add_position_grad = [&](const T* plane, const T* go) {  // gix += a zeroed accumulator's sum
       std::fill_n(gx2, W, T(0));
       std::fill_n(gy2, W, T(0));
-      sample_grad_row(&(*in.ref_sigma)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, dSraw, gx2, gy2);
+      sample_grad_row(plane, H, W, X0, Y0, WX, WY, go, gx2, gy2);
       COPROU_SIMD
       for (Index q = 0; q < W; ++q) {
         gix[q] += gx2[q];
         giy[q] += gy2[q];
       }
-    }
+    };
+    add_position_grad(&(*in.ref_depth)(b, 0, 0, 0), dDw);
+    if (combined_) add_position_grad(&(*in.ref_sigma)(b, 0, 0, 0), dSraw);
     // scatters into the reference depth and Σ (scalar: taps of neighbours collide)
     T* gdep = g.ref_depth ? &(*g.ref_depth)(b, 0, 0, 0) : nullptr;
     T* gsig = combined_ && g.ref_sigma ? &(*g.ref_sigma)(b, 0, 0, 0) : nullptr;
@@ -610,15 +609,7 @@ class FusedPairwise {
     for (Index q = 0; q < W; ++q) {
       const bool ok = tvalid[q] != T(0);
       const T gxq = ok ? gix[q] : T(0), gyq = ok ? giy[q] : T(0), gZ = ok ? dZ[q] : T(0);
-      const T xf = T(q);
-      const T ray0 = c.Ki[0] * xf + ry0, ray1 = c.Ki[3] * xf + ry1, ray2 = c.Ki[6] * xf + ry2;
-      const T X0f = D[q] * ray0, X1f = D[q] * ray1, X2f = D[q] * ray2;
-      const T p0 = c.R[0] * X0f + c.R[1] * X1f + c.R[2] * X2f + c.t[0];
-      const T p1 = c.R[3] * X0f + c.R[4] * X1f + c.R[5] * X2f + c.t[1];
-      const T p2 = c.R[6] * X0f + c.R[7] * X1f + c.R[8] * X2f + c.t[2];
-      const T a = c.K[0] * p0 + c.K[1] * p1 + c.K[2] * p2;
-      const T bb = c.K[3] * p0 + c.K[4] * p1 + c.K[5] * p2;
-      const T cc = c.K[6] * p0 + c.K[7] * p1 + c.K[8] * p2;
+      COPROU_FUSED_PROJECT(D, q);
       const bool clamped = !(cc >= min_depth);
       const T z = clamped ? min_depth : cc;
       // u = a/Z, v = b/Z: ∂u/∂X' = K₀/Z − a/Z²·∂Z/∂X', ∂Z/∂X' = K₂ (0 when clamped)
@@ -671,3 +662,6 @@ class FusedPairwise {
 };
 
 }  // namespace coprou
+
+#undef COPROU_FUSED_TAPS
+#undef COPROU_FUSED_PROJECT
