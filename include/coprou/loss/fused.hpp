@@ -10,10 +10,10 @@
 // gradient back to the SSIM window moments (then their row adjoint) and to the sampled values;
 // row y − 2 then takes the column adjoint, the bilinear backward (scattered into the reference
 // depth and Σ, and to the sampling position) and the warp backward (target depth; per-row pose
-// partials summed in pixel order, then rows in order).
+// partials in four interleaved double sums of a fixed order, then rows in order).
 // Every row pass is a loop over the pixels of the row with structure-of-arrays operands and no
 // branches (selects, gathers at clamped indices), so that the compiler vectorises it; only the
-// logarithms, the double sums and the scatters run scalar. Everything runs serially inside the
+// logarithms, the square roots, the double sums and the scatters run scalar. Everything runs serially inside the
 // calling term, so the results do not depend on the thread count. The test oracle is the
 // op-by-op term (tests/test_loss_fused.cpp: fused == op-by-op to 1e-10 in double under every
 // preset and switch).
@@ -223,7 +223,10 @@ class FusedPairwise {
       Z[q] = z;
       // floor as GCC vectorises it (std::floor does not under -ftrapping-math): truncate, step
       // down where that rounded up; the clamp (a no-op for valid pixels) keeps the int32 exact
-      const T sx = std::min(std::max(px, T(-1)), Wf), sy = std::min(std::max(py, T(-1)), Hf);
+      // and sends NaN (exact sampling of a NaN depth) to −1: no out-of-range conversion
+      T sx = px >= T(-1) ? px : T(-1), sy = py >= T(-1) ? py : T(-1);
+      sx = sx <= Wf ? sx : Wf;
+      sy = sy <= Hf ? sy : Hf;
       T fx = T(static_cast<int32_t>(sx)), fy = T(static_cast<int32_t>(sy));
       fx = fx > sx ? fx - T(1) : fx;
       fy = fy > sy ? fy - T(1) : fy;
