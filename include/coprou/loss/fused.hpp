@@ -179,19 +179,16 @@ class FusedPairwise {
   int32_t* ints(int k) { return reinterpret_cast<int32_t*>(rows_ + k * cur_W_); }
   T* row(int k) { return rows_ + k * cur_W_; }
 
-  /// The warp of row y: X = D·K⁻¹p, X' = RX + t, (a, b, c) = KX', Z = max(c, min_depth), the
-  /// sampling position (SPEC §3.1–3.2, as warp_forward), and the bilinear cell of valid pixels.
-  /// Writes the cache's rows and x0, y0, wx, wy of the row scratch.
-  void warp_math(Index y, const T* D, Index W, T* ix, T* iy, T* valid, T* Z, int32_t* X0, int32_t* Y0, T* WX,
-                 T* WY) const {
+  /// The warp of row y: X = D·K⁻¹p, X' = RX + t, (a, b, c) = KX', Z = max(c, min_depth) and the
+  /// sampling position (SPEC §3.1–3.2, as warp_forward). Writes the cache's rows.
+  void warp_math(Index y, const T* D, Index W, T* ix, T* iy, T* valid, T* Z) const {
     if (cfg_->warp.sampling == Sampling::official)
-      warp_math<true>(y, D, W, ix, iy, valid, Z, X0, Y0, WX, WY);
+      warp_math<true>(y, D, W, ix, iy, valid, Z);
     else
-      warp_math<false>(y, D, W, ix, iy, valid, Z, X0, Y0, WX, WY);
+      warp_math<false>(y, D, W, ix, iy, valid, Z);
   }
   template <bool official>
-  void warp_math(Index y, const T* D, Index W, T* ix, T* iy, T* valid, T* Z, int32_t* X0, int32_t* Y0, T* WX,
-                 T* WY) const {
+  void warp_math(Index y, const T* D, Index W, T* ix, T* iy, T* valid, T* Z) const {
     const Camera c = cam_;  // a local copy: the stores below cannot alias it
     const T min_depth = static_cast<T>(cfg_->warp.min_depth);
     const T Wm1 = T(W - 1), Hm1 = T(cur_H_ - 1), Wf = T(W), Hf = T(cur_H_);
@@ -221,6 +218,18 @@ class FusedPairwise {
       iy[q] = py;
       valid[q] = ok ? T(1) : T(0);
       Z[q] = z;
+    }
+  }
+
+  /// The bilinear cell of each pixel of a row from its sampling position: x0, y0 and the weights
+  /// wx, wy of x0 + 1, y0 + 1; x0 = y0 = −2 and zero weights where the pixel is invalid.
+  static void cell_row(const T* ix, const T* iy, const T* valid, Index W, Index H, int32_t* X0, int32_t* Y0, T* WX,
+                       T* WY) {
+    const T Wf = T(W), Hf = T(H);
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const T px = ix[q], py = iy[q];
+      const bool ok = valid[q] != T(0);
       // floor as GCC vectorises it (std::floor does not under -ftrapping-math): truncate, step
       // down where that rounded up; the clamp (a no-op for valid pixels) keeps the int32 exact
       // and sends NaN (exact sampling of a NaN depth) to −1: no out-of-range conversion
@@ -272,8 +281,9 @@ class FusedPairwise {
     cur_H_ = H;
     int32_t *X0 = ints(32), *Y0 = ints(33);
     T *WX = row(34), *WY = row(35);
-    warp_math(y, &(*in.tgt_depth)(b, 0, y, 0), W, &w.ix(b, y, 0), &w.iy(b, y, 0), &w.valid(b, y, 0),
-              &w.computed_depth(b, y, 0), X0, Y0, WX, WY);
+    T *ix = &w.ix(b, y, 0), *iy = &w.iy(b, y, 0), *valid = &w.valid(b, y, 0);
+    warp_math(y, &(*in.tgt_depth)(b, 0, y, 0), W, ix, iy, valid, &w.computed_depth(b, y, 0));
+    cell_row(ix, iy, valid, W, H, X0, Y0, WX, WY);
     const T* img = &(*in.ref_img)(b, 0, 0, 0);
     T* wi = &(*m.warped_img)(b, 0, y, 0);
     for (int c = 0; c < 3; ++c) sample_row(img + c * N, H, W, X0, Y0, WX, WY, wi + c * N);
@@ -566,11 +576,11 @@ class FusedPairwise {
     const T* dSraw = grad_ + 13 * N + o;
     const T* dZ = grad_ + 14 * N + o;
     const T* D = &(*in.tgt_depth)(b, 0, r, 0);
-    // the cell of each pixel, as forward found it (recomputed: the same arithmetic)
+    // the cell of each pixel from the positions forward stored
     int32_t *X0 = ints(32), *Y0 = ints(33);
     T *WX = row(34), *WY = row(35), *gix = row(3), *giy = row(4);
-    T *tix = row(36), *tiy = row(37), *tvalid = row(38), *tZ = row(39);
-    warp_math(r, D, W, tix, tiy, tvalid, tZ, X0, Y0, WX, WY);
+    const T* valid = &w.valid(b, r, 0);
+    cell_row(&w.ix(b, r, 0), &w.iy(b, r, 0), valid, W, H, X0, Y0, WX, WY);
     std::fill_n(gix, W, T(0));
     std::fill_n(giy, W, T(0));
     // images, then depth, then Σ: the op-by-op term's order of the position gradients
@@ -610,7 +620,7 @@ class FusedPairwise {
     T* pr = row(45);  // 6 rows: pose partials per pixel
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
-      const bool ok = tvalid[q] != T(0);
+      const bool ok = valid[q] != T(0);
       const T gxq = ok ? gix[q] : T(0), gyq = ok ? giy[q] : T(0), gZ = ok ? dZ[q] : T(0);
       COPROU_FUSED_PROJECT(D, q);
       const bool clamped = !(cc >= min_depth);
