@@ -17,6 +17,7 @@ struct SmoothnessCache {
   std::vector<double> mean_depth;  ///< [B] mean_{H,W} D
   Tensor4<T> norm_depth;           ///< [B,1,H,W] d
   Tensor4<T> weight_x, weight_y;   ///< [B,1,H,W−1], [B,1,H−1,W] e^{−mean_c|∂I|}
+  std::vector<double> sums;        ///< [B][2] each image's x and y sums (scratch of forward)
 };
 
 template <typename T>
@@ -31,7 +32,7 @@ double smoothness_forward(const Tensor4<T>& depth, const Tensor4<T>& img, Smooth
   ensure_shape(cache.weight_x, std::array<Index, 4>{B, 1, H, W - 1});
   ensure_shape(cache.weight_y, std::array<Index, 4>{B, 1, H - 1, W});
   // one image per task, its two sums kept apart and added in image order: thread-count independent
-  std::vector<double> partial(static_cast<size_t>(2 * B), 0.0);
+  cache.sums.assign(static_cast<size_t>(2 * B), 0.0);
   parallel_for(B, [&](int64_t b) {
     const Index N = H * W;
     const T* D = &depth(b, 0, 0, 0);
@@ -43,38 +44,32 @@ double smoothness_forward(const Tensor4<T>& depth, const Tensor4<T>& img, Smooth
     T* nd = &cache.norm_depth(b, 0, 0, 0);
     for (Index i = 0; i < N; ++i) nd[i] = D[i] / denom;
     const T* I = &img(b, 0, 0, 0);
+    // n edges of row y, each from pixel x to x + step (1: along x, W: along y): the weights
+    // e^{−mean_c|∂I|} (the exponents first, then Eigen's vectorised exp), and |∂d|·w added to
+    // `sum` in double, edge by edge
+    auto edges = [&](Index y, Index n, Index step, T* w, double& sum) {
+      const Index o = y * W;
+      for (Index x = 0; x < n; ++x) {
+        T g = 0;
+        for (Index c = 0; c < C; ++c) g += std::abs(I[c * N + o + x] - I[c * N + o + x + step]);
+        w[x] = -g / T(C);
+      }
+      Eigen::Map<Eigen::Array<T, Eigen::Dynamic, 1>> a(w, n);
+      a = a.exp();
+      for (Index x = 0; x < n; ++x) sum += static_cast<double>(std::abs(nd[o + x] - nd[o + x + step]) * w[x]);
+    };
     double sx = 0, sy = 0;
-    // row by row: the exponent −mean_c|∂I|, then e^· through Eigen's vectorised exp, then the sums
     for (Index y = 0; y < H; ++y) {
-      T* wx = &cache.weight_x(b, 0, y, 0);
-      for (Index x = 0; x + 1 < W; ++x) {
-        T g = 0;
-        for (Index c = 0; c < C; ++c) g += std::abs(I[c * N + y * W + x] - I[c * N + y * W + x + 1]);
-        wx[x] = -g / T(C);
-      }
-      Eigen::Map<Eigen::Array<T, Eigen::Dynamic, 1>> ax(wx, W - 1);
-      ax = ax.exp();
-      const T* d0 = nd + y * W;
-      for (Index x = 0; x + 1 < W; ++x) sx += static_cast<double>(std::abs(d0[x] - d0[x + 1]) * wx[x]);
-      if (y + 1 == H) continue;
-      T* wy = &cache.weight_y(b, 0, y, 0);
-      for (Index x = 0; x < W; ++x) {
-        T g = 0;
-        for (Index c = 0; c < C; ++c) g += std::abs(I[c * N + y * W + x] - I[c * N + (y + 1) * W + x]);
-        wy[x] = -g / T(C);
-      }
-      Eigen::Map<Eigen::Array<T, Eigen::Dynamic, 1>> ay(wy, W);
-      ay = ay.exp();
-      const T* d1 = nd + (y + 1) * W;
-      for (Index x = 0; x < W; ++x) sy += static_cast<double>(std::abs(d0[x] - d1[x]) * wy[x]);
+      edges(y, W - 1, 1, &cache.weight_x(b, 0, y, 0), sx);
+      if (y + 1 < H) edges(y, W, W, &cache.weight_y(b, 0, y, 0), sy);
     }
-    partial[size_t(2 * b)] = sx;
-    partial[size_t(2 * b + 1)] = sy;
+    cache.sums[size_t(2 * b)] = sx;
+    cache.sums[size_t(2 * b + 1)] = sy;
   });
   double sx = 0, sy = 0;
   for (Index b = 0; b < B; ++b) {
-    sx += partial[size_t(2 * b)];
-    sy += partial[size_t(2 * b + 1)];
+    sx += cache.sums[size_t(2 * b)];
+    sy += cache.sums[size_t(2 * b + 1)];
   }
   return sx / static_cast<double>(B * H * (W - 1)) + sy / static_cast<double>(B * (H - 1) * W);
 }
