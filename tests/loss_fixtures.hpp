@@ -74,6 +74,25 @@ struct ObjectiveData {
   }
 };
 
+/// The same inputs in another scalar type (the gradients are left empty).
+template <typename T, typename From>
+ObjectiveData<T> cast_inputs(const ObjectiveData<From>& d) {
+  using coprou::cast_tensor;
+  ObjectiveData<T> f;
+  f.tgt_img = cast_tensor<T>(d.tgt_img);
+  f.tgt_depth = cast_tensor<T>(d.tgt_depth);
+  f.tgt_sigma = cast_tensor<T>(d.tgt_sigma);
+  f.K = cast_tensor<T>(d.K);
+  for (size_t k = 0; k < d.ref_img.size(); ++k) {
+    f.ref_img.push_back(cast_tensor<T>(d.ref_img[k]));
+    f.ref_depth.push_back(cast_tensor<T>(d.ref_depth[k]));
+    f.ref_sigma.push_back(cast_tensor<T>(d.ref_sigma[k]));
+    f.pose.push_back(cast_tensor<T>(d.pose[k]));
+    f.pose_inv.push_back(cast_tensor<T>(d.pose_inv[k]));
+  }
+  return f;
+}
+
 template <typename T>
 ObjectiveData<T> load_parity_inputs(const std::string& dir) {
   using namespace coprou;

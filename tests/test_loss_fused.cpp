@@ -26,29 +26,12 @@ struct Run {
   bool all_fused = true;
 };
 
-template <typename T>
-fixtures::ObjectiveData<T> cast_data(const fixtures::ObjectiveData<double>& d) {
-  fixtures::ObjectiveData<T> f;
-  f.tgt_img = cast_tensor<T>(d.tgt_img);
-  f.tgt_depth = cast_tensor<T>(d.tgt_depth);
-  f.tgt_sigma = cast_tensor<T>(d.tgt_sigma);
-  f.K = cast_tensor<T>(d.K);
-  for (size_t k = 0; k < d.ref_img.size(); ++k) {
-    f.ref_img.push_back(cast_tensor<T>(d.ref_img[k]));
-    f.ref_depth.push_back(cast_tensor<T>(d.ref_depth[k]));
-    f.ref_sigma.push_back(cast_tensor<T>(d.ref_sigma[k]));
-    f.pose.push_back(cast_tensor<T>(d.pose[k]));
-    f.pose_inv.push_back(cast_tensor<T>(d.pose_inv[k]));
-  }
-  return f;
-}
-
 /// forward + backward (d_total = 1.3, to see the scale pass through) with cfg.fused as given.
 template <typename T>
 Run<T> run(LossConfig cfg, bool fused, const fixtures::ObjectiveData<double>& in) {
   cfg.fused = fused;
   Run<T> r;
-  r.data = cast_data<T>(in);
+  r.data = fixtures::cast_inputs<T>(in);
   Objective<T> objective(cfg);
   r.values = objective.forward(r.data.inputs());
   for (size_t i = 0; i < r.values.terms.size(); ++i) r.all_fused = r.all_fused && objective.term(i).fused();

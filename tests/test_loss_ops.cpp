@@ -413,18 +413,7 @@ TEST_CASE("float and double objectives agree", "[objective]") {
   auto d = fixtures::random_inputs(31, 2, 9, 11);
   Objective<double> od(LossConfig::preset_config("coprou-paper"));
   const double total = od.forward(d.inputs()).total;
-  fixtures::ObjectiveData<float> f;
-  f.tgt_img = cast_tensor<float>(d.tgt_img);
-  f.tgt_depth = cast_tensor<float>(d.tgt_depth);
-  f.tgt_sigma = cast_tensor<float>(d.tgt_sigma);
-  f.K = cast_tensor<float>(d.K);
-  for (int k = 0; k < 2; ++k) {
-    f.ref_img.push_back(cast_tensor<float>(d.ref_img[k]));
-    f.ref_depth.push_back(cast_tensor<float>(d.ref_depth[k]));
-    f.ref_sigma.push_back(cast_tensor<float>(d.ref_sigma[k]));
-    f.pose.push_back(cast_tensor<float>(d.pose[k]));
-    f.pose_inv.push_back(cast_tensor<float>(d.pose_inv[k]));
-  }
+  const fixtures::ObjectiveData<float> f = fixtures::cast_inputs<float>(d);
   Objective<float> of(LossConfig::preset_config("coprou-paper"));
   CHECK(of.forward(f.inputs()).total == Approx(total).epsilon(1e-4));
 }
