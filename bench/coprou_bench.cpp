@@ -75,6 +75,13 @@ long get(const std::map<std::string, std::string>& m, const std::string& k, long
 double get_real(const std::map<std::string, std::string>& m, const std::string& k, double fallback) {
   return bench::number(m, k, fallback);
 }
+// --fused 1 (default: the fused pairwise kernel) or 0 (the objective op by op)
+bool get_fused(const std::map<std::string, std::string>& m) {
+  if (!m.count("fused")) return true;
+  const std::string& v = m.at("fused");
+  if (v != "0" && v != "1") fail("--fused expects 0 or 1, got '", v, "'");
+  return v == "1";
+}
 
 // Smooth images in the normalised range, shifted per frame: realistic masks and sample positions.
 void smooth_image(Tensor4<float>& t, Index B, Index H, Index W, double shift, Rng& rng) {
@@ -182,7 +189,7 @@ int loss(int argc, char** argv) {
   const int threads = set_threads(get(a, "threads", 2));
   LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-official");
   cfg.scales = static_cast<int>(get(a, "scales", 1));
-  cfg.fused = !a.count("fused") || a.at("fused") != "0";
+  cfg.fused = get_fused(a);
   Tensor4<float> tgt, depth, sigma, d_depth, d_sigma;
   std::vector<Tensor4<float>> ref(2), ref_depth(2), ref_sigma(2), d_ref_depth(2), d_ref_sigma(2);
   std::vector<Tensor2<float>> pose(2), pose_inv(2), d_pose(2), d_pose_inv(2);
@@ -273,7 +280,7 @@ int train_step(int argc, char** argv) {
   const int threads = set_threads(get(a, "threads", 2));
   LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-paper");
   cfg.scales = static_cast<int>(get(a, "scales", 3));
-  cfg.fused = !a.count("fused") || a.at("fused") != "0";
+  cfg.fused = get_fused(a);
   train::VoModel<float> model(dw, pw);
   bench::init_weights(model, 5);
   Rng rng(5);  // the images of bench/train_step_torch.py (its port of coprou::Rng)
@@ -468,7 +475,7 @@ int main(int argc, char** argv) {
       "                         [--fused 1|0]\n"
       "                         [--inputs DIR] [--repeats 5] [--threads 2]\n"
       "       coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]\n"
-      "                               [--preset coprou-paper] [--scales 3] [--repeats 5] [--threads 2]\n"
+      "                               [--preset coprou-paper] [--scales 3] [--fused 1|0] [--repeats 5] [--threads 2]\n"
       "       coprou-bench depthnet-train [--batch 12 --width 192 --height 64] [--depth-width 1] [--repeats 5]\n"
       "                                   [--threads 2]\n"
       "       coprou-bench vit-forward [--batch 1 --width 826 --height 266] [--repeats 5] [--threads 2]\n"
