@@ -75,11 +75,13 @@ long get(const std::map<std::string, std::string>& m, const std::string& k, long
 double get_real(const std::map<std::string, std::string>& m, const std::string& k, double fallback) {
   return bench::number(m, k, fallback);
 }
-// --fused 1 (default: the fused pairwise kernel) or 0 (the objective op by op)
-bool get_fused(const std::map<std::string, std::string>& m) {
-  if (!m.count("fused")) return true;
-  const std::string& v = m.at("fused");
-  if (v != "0" && v != "1") fail("--fused expects 0 or 1, got '", v, "'");
+// A 0-or-1 switch: --fused 1 (default: the fused pairwise kernel) or 0 (the objective op by op);
+// --concurrent 1 (default: DepthNet and PoseNet on a thread each) or 0 (one after the other, each
+// with every thread)
+bool get_switch(const std::map<std::string, std::string>& m, const std::string& key) {
+  if (!m.count(key)) return true;
+  const std::string& v = m.at(key);
+  if (v != "0" && v != "1") fail("--", key, " expects 0 or 1, got '", v, "'");
   return v == "1";
 }
 
@@ -189,7 +191,7 @@ int loss(int argc, char** argv) {
   const int threads = set_threads(get(a, "threads", 2));
   LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-official");
   cfg.scales = static_cast<int>(get(a, "scales", 1));
-  cfg.fused = get_fused(a);
+  cfg.fused = get_switch(a, "fused");
   Tensor4<float> tgt, depth, sigma, d_depth, d_sigma;
   std::vector<Tensor4<float>> ref(2), ref_depth(2), ref_sigma(2), d_ref_depth(2), d_ref_sigma(2);
   std::vector<Tensor2<float>> pose(2), pose_inv(2), d_pose(2), d_pose_inv(2);
@@ -274,13 +276,13 @@ int loss(int argc, char** argv) {
 
 int train_step(int argc, char** argv) {
   const auto a = parse(argc, argv, {"batch", "width", "height", "depth-width", "pose-width", "preset", "scales",
-                                    "repeats", "threads", "fused"});
+                                    "repeats", "threads", "fused", "concurrent"});
   const long B = get(a, "batch", 4), W = get(a, "width", 104), H = get(a, "height", 32);
   const double dw = get_real(a, "depth-width", 0.25), pw = get_real(a, "pose-width", 0.25);
   const int threads = set_threads(get(a, "threads", 2));
   LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-paper");
   cfg.scales = static_cast<int>(get(a, "scales", 3));
-  cfg.fused = get_fused(a);
+  cfg.fused = get_switch(a, "fused");
   train::VoModel<float> model(dw, pw);
   bench::init_weights(model, 5);
   Rng rng(5);  // the images of bench/train_step_torch.py (its port of coprou::Rng)
@@ -296,6 +298,7 @@ int train_step(int argc, char** argv) {
   in.refs = {&refs[0], &refs[1]};
   in.intrinsics = &K;
   train::TrainStep<float> step(cfg);
+  step.concurrent_networks = get_switch(a, "concurrent");
   nn::AdamW<float> opt = bench::adamw();
   const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
     step.run(model, in);
@@ -307,6 +310,7 @@ int train_step(int argc, char** argv) {
   extra["preset"] = cfg.preset;
   extra["scales"] = cfg.scales;
   extra["fused"] = cfg.fused;
+  extra["concurrent"] = step.concurrent_networks;
   report("train-step", B, W, H, threads, ms, extra);
   return 0;
 }
@@ -475,7 +479,8 @@ int main(int argc, char** argv) {
       "                         [--fused 1|0]\n"
       "                         [--inputs DIR] [--repeats 5] [--threads 2]\n"
       "       coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]\n"
-      "                               [--preset coprou-paper] [--scales 3] [--fused 1|0] [--repeats 5] [--threads 2]\n"
+      "                               [--preset coprou-paper] [--scales 3] [--fused 1|0] [--concurrent 1|0]\n"
+      "                               [--repeats 5] [--threads 2]\n"
       "       coprou-bench depthnet-train [--batch 12 --width 192 --height 64] [--depth-width 1] [--repeats 5]\n"
       "                                   [--threads 2]\n"
       "       coprou-bench vit-forward [--batch 1 --width 826 --height 266] [--repeats 5] [--threads 2]\n"

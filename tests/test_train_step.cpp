@@ -8,14 +8,20 @@
 
 #include <cmath>
 #include <cstdlib>
+#include <cstring>
 #include <fstream>
 #include <map>
 
 #include <nlohmann/json.hpp>
 
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
 #include "coprou/io/npy.hpp"
 #include "coprou/nn/optim.hpp"
 #include "coprou/testing/hash_weights.hpp"
+#include "coprou/train/init.hpp"
 #include "coprou/train/step.hpp"
 #include "skip.hpp"
 
@@ -167,8 +173,10 @@ int relu_flips(train::TrainStep<T>& step, train::TrainStep<double>& ref, bool sn
   return n;
 }
 
+// split_min_pixels: TrainStep's own (the fixture's 2×64×192 step is below it, so the networks
+// run one per thread) or 0 (every call shared with the network copies, train/replica.hpp).
 template <typename T>
-void run_parity(const Tolerances& tol) {
+void run_parity(const Tolerances& tol, Index split_min_pixels = train::TrainStep<T>(LossConfig{}).split_min_pixels) {
   if (!fixtures_skip::exists(kDir)) fixtures_skip::skip(kDir + " not found (set COPROU_SHARED_DIR)");
   StepFixture<T> fx;
   const nlohmann::json& expected = fx.expected;
@@ -185,6 +193,7 @@ void run_parity(const Tolerances& tol) {
 
   LossConfig cfg = LossConfig::preset_config("coprou-official");
   train::TrainStep<T> step(cfg);
+  step.split_min_pixels = split_min_pixels;
   const LossValues v = step.run(fx.model, fx.inputs());
 
   // In float32, find the sampling positions that fell into another bilinear cell than in float64.
@@ -345,6 +354,11 @@ TEST_CASE("train-step-s7: one training step in float64 matches the release", "[t
   run_parity<double>({1e-9, 1e-9, 1e-9, 1e-12, 1e-9, 1e-9, 1e-6, 1e-9, 0.0, 0.0, 1e-12});
 }
 
+TEST_CASE("train-step-s7: the step shared with network copies matches the release in float64", "[train][parity]") {
+  // The same tolerances, the BatchNorm buffers and counters exactly (their fold is exact in double).
+  run_parity<double>({1e-9, 1e-9, 1e-9, 1e-12, 1e-9, 1e-9, 1e-6, 1e-9, 0.0, 0.0, 1e-12}, 0);
+}
+
 TEST_CASE("train-step-s7: one training step in float32 matches the release", "[train][parity]") {
   run_parity<float>({1e-5, 1e-4, 1e-4, 1e-6, 1e-3, 1e-3, 1e-2, 2.5e-7, 2.5e-7, 1.2e-7, 1e-5});
 }
@@ -479,4 +493,89 @@ TEST_CASE("train-step-s7: float32 objective and networks each within 1e-3, split
   CHECK(with_full == 9);  // the nine full gradient tensors of expected/grad/ were all compared
   WARN("networks from the float64 output gradients: worst full tensor " << worst_full << ", worst grad_l2 " << worst_l2);
   CHECK(worst_l2 <= 1e-3);
+}
+
+namespace {
+
+// Every gradient, BatchNorm buffer and counter of the model, in visit order.
+template <typename T>
+std::vector<double> model_state(train::VoModel<T>& m) {
+  std::vector<double> out;
+  m.visit("", nn::ParamVisitor<T>([&](nn::ParamRef<T>& r) {
+    if (r.kind == nn::ParamKind::counter) {
+      out.push_back(double(*r.count));
+      return;
+    }
+    const T* p = r.kind == nn::ParamKind::parameter ? r.grad : r.value;
+    out.insert(out.end(), p, p + r.size);
+  }));
+  return out;
+}
+
+template <typename T>
+std::vector<double> split_step_state(int threads, bool split, int steps = 2) {
+#ifdef _OPENMP
+  const int saved = omp_get_max_threads();
+  omp_set_num_threads(threads);
+#else
+  (void)threads;
+#endif
+  train::VoModel<T> model(0.25, 0.25, 1);
+  train::init_weights(model, 3);
+  Rng rng(11);
+  const Index B = 2, H = 32, W = 64;
+  Tensor4<T> tgt(B, 3, H, W), r0(B, 3, H, W), r1(B, 3, H, W);
+  for (Tensor4<T>* t : {&tgt, &r0, &r1})
+    for (Index i = 0; i < t->size(); ++i) t->data()[i] = T(rng.uniform(-1, 1));
+  Tensor3<T> K(B, 3, 3);
+  K.setZero();
+  for (Index b = 0; b < B; ++b) K(b, 0, 0) = K(b, 1, 1) = T(40), K(b, 0, 2) = T(32), K(b, 1, 2) = T(16), K(b, 2, 2) = T(1);
+  train::StepInputs<T> in;
+  in.tgt = &tgt;
+  in.refs = {&r0, &r1};
+  in.intrinsics = &K;
+  train::TrainStep<T> step(LossConfig::preset_config("coprou-official"));
+  step.split_min_pixels = split ? 0 : B * H * W + 1;
+  for (int s = 0; s < steps; ++s) {
+    step.run(model, in);
+    // move the weights a little so that the next step's copies must take the new values
+    model.visit("", nn::ParamVisitor<T>([](nn::ParamRef<T>& r) {
+      if (r.kind == nn::ParamKind::parameter)
+        for (int64_t i = 0; i < r.size; ++i) r.value[i] -= T(1e-3) * r.grad[i];
+    }));
+  }
+  std::vector<double> state = model_state(model);
+#ifdef _OPENMP
+  omp_set_num_threads(saved);
+#endif
+  return state;
+}
+
+}  // namespace
+
+TEST_CASE("train step shared with network copies: same bytes on 1 and 2 threads, the unshared step to rounding",
+          "[train][threads]") {
+  // The last frame's DepthNet call and the last pair's PoseNet call run on copies of the networks
+  // (train/replica.hpp); two steps, so the second step's copies must pick up changed weights and
+  // fold into BatchNorm statistics the first step moved.
+  const std::vector<double> one = split_step_state<float>(1, true), two = split_step_state<float>(2, true);
+  REQUIRE(one.size() == two.size());
+  CHECK(std::memcmp(one.data(), two.data(), one.size() * sizeof(double)) == 0);
+  // In double, against the step without copies: gradients to rounding, BatchNorm state exactly.
+  const std::vector<double> split = split_step_state<double>(2, true), whole = split_step_state<double>(2, false);
+  REQUIRE(split.size() == whole.size());
+  double worst = 0;
+  for (size_t i = 0; i < split.size(); ++i)
+    worst = std::max(worst, std::abs(split[i] - whole[i]) / std::max(1.0, std::abs(whole[i])));
+  CHECK(worst > 0);  // the gradients are summed in another order (else this test checks nothing)
+  CHECK(worst < 1e-12);
+  train::VoModel<double> probe(0.25, 0.25, 1);
+  size_t i = 0;
+  probe.visit("", nn::ParamVisitor<double>([&](nn::ParamRef<double>& r) {
+    const size_t n = r.kind == nn::ParamKind::counter ? 1 : size_t(r.size);
+    if (r.kind != nn::ParamKind::parameter)
+      for (size_t j = i; j < i + n; ++j) CHECK(split[j] == whole[j]);
+    i += n;
+  }));
+  CHECK(i == split.size());
 }

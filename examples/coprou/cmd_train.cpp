@@ -356,6 +356,7 @@ int train_loop(Model& model, Run& r) {
       if (r.kind == nn::ParamKind::buffer) buffers_before.insert(buffers_before.end(), r.value, r.value + r.size);
       if (r.kind == nn::ParamKind::counter) counters_before.push_back(*r.count);
     }));
+    if (step == cfg.uncertainty_warmup_steps) warmup_trainer.release_copies();  // its network copies, if any
     const LossValues v = (step < cfg.uncertainty_warmup_steps ? warmup_trainer : trainer).run(model, in);
     if (inject_nan.count(step + 1))
       model.visit("", nn::ParamVisitor<T>([](nn::ParamRef<T>& r) {

@@ -62,6 +62,22 @@ class BatchNorm2d {
     visit_counter<T>(prefix + "num_batches_tracked", num_batches_tracked, fn);
   }
 
+  /// Folds into this layer's running statistics the training calls of `copy`, a copy of this
+  /// layer whose statistics started at zero (train/replica.hpp), as if those calls had run here
+  /// after this layer's own: each call maps r to (1−m)·r + m·s, so k calls on the copy leave it
+  /// holding their contributions alone and this layer becomes (1−m)^k·r + copy. In double the
+  /// result has the bits of running the calls here.
+  void fold_running_stats(const BatchNorm2d& copy) {
+    check(copy.channels == channels, "BatchNorm2d: cannot fold the statistics of ", copy.channels,
+          " channels into ", channels);
+    const double keep = std::pow(1 - momentum, double(copy.num_batches_tracked));
+    for (Index c = 0; c < channels; ++c) {
+      running_mean(c) = T(keep * running_mean(c) + copy.running_mean(c));
+      running_var(c) = T(keep * running_var(c) + copy.running_var(c));
+    }
+    num_batches_tracked += copy.num_batches_tracked;
+  }
+
   // x [B,C,H,W] → y [B,C,H,W] (y may not alias x). Training mode updates the running stats.
   void forward(const Tensor4<T>& x, Tensor4<T>& y, BatchNormCache<T>& cache) {
     const Index B = x.dimension(0), C = x.dimension(1), HW = x.dimension(2) * x.dimension(3);

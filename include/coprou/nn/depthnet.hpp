@@ -91,6 +91,11 @@ class DepthNet {
       dispconv[s].visit(prefix + "decoder.decoder." + std::to_string(10 + s) + ".conv.", fn);
   }
   void set_training(bool on) { encoder.set_training(on); }
+  /// fn(bn) for each BatchNorm2d (the encoder's), in visit order.
+  template <typename Fn>
+  void for_each_batchnorm(Fn&& fn) {
+    encoder.for_each_batchnorm(fn);
+  }
 
   // x [B,3,H,W] (normalised image, any H, W ≥ 1) → c.output(s) for s < num_scales
   void forward(const Tensor4<T>& x, DepthNetCache<T>& c) {

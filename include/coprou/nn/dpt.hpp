@@ -255,6 +255,10 @@ class DptHead {
     }
   }
 
+  /// No BatchNorm in the head: fn is never called (train/replica.hpp asks every network).
+  template <typename Fn>
+  void for_each_batchnorm(Fn&&) {}
+
   void visit(const std::string& p, const ParamVisitor<T>& fn) {
     for (int k = 0; k < 4; ++k) projects[size_t(k)].visit(p + "projects." + std::to_string(k) + ".", fn);
     resize0.visit(p + "resize_layers.0.", fn);

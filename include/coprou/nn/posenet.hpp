@@ -56,6 +56,11 @@ class PoseNet {
     pose2.visit(prefix + "decoder.net.3.", fn);
   }
   void set_training(bool on) { encoder.set_training(on); }
+  /// fn(bn) for each BatchNorm2d (the encoder's), in visit order.
+  template <typename Fn>
+  void for_each_batchnorm(Fn&& fn) {
+    encoder.for_each_batchnorm(fn);
+  }
 
   // x [B,6,H,W] (frame t in channels 0-2, frame t+1 in 3-5) → c.pose [B,6]
   const Tensor2<T>& forward(const Tensor4<T>& x, PoseNetCache<T>& c) {

@@ -70,6 +70,13 @@ class BasicBlock {
     }
   }
   void set_training(bool on) { bn1.training = bn2.training = down_bn.training = on; }
+  /// fn(bn) for each BatchNorm2d, in visit order.
+  template <typename Fn>
+  void for_each_batchnorm(Fn&& fn) {
+    fn(bn1);
+    fn(bn2);
+    if (has_downsample) fn(down_bn);
+  }
 
   /// x [B,Cin,H,W] → cache.out [B,C,⌈H/s⌉,⌈W/s⌉], with the block's own scratch.
   void forward(const Tensor4<T>& x, BasicBlockCache<T>& c) { forward(x, c, work_, cols_); }
@@ -186,6 +193,12 @@ class ResNetEncoder {
   void set_training(bool on) {
     bn1.training = on;
     for (auto& b : blocks) b.set_training(on);
+  }
+  /// fn(bn) for each BatchNorm2d, in visit order.
+  template <typename Fn>
+  void for_each_batchnorm(Fn&& fn) {
+    fn(bn1);
+    for (auto& b : blocks) b.for_each_batchnorm(fn);
   }
 
   // x [B,Cin,H,W] → features in the cache (stem [B,c0,⌈H/2⌉,⌈W/2⌉], layer1 at ⌈H/4⌉ … layer4

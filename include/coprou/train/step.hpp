@@ -11,12 +11,28 @@
 // feature cache of train/vit_features.hpp); backward stops at the head.
 // Every buffer is owned here and reused, so after the first step a step allocates nothing that
 // scales with the image (the objective's small per-term vectors aside).
-// Threads: with two or more OpenMP threads and `concurrent_networks` on, the DepthNet calls
-// (2, and the DepthNet half of 5) run on one thread while the PoseNet calls run on another: the
-// networks share no state, and each runs its calls in the serial order with serial inner loops,
-// so the result does not depend on the thread count (1 thread runs the same code one network
-// after the other). The objective between them uses every thread. At the demo's sizes this is
-// what makes a second core pay off: the layers are too small to split.
+// Threads: with `concurrent_networks` on (the default) the network calls of 2, 3 and 5 are shared
+// between two threads by a fixed rule:
+//   thread A: the DepthNet on frames 0 … F−2, and a copy of the PoseNet on the last pair;
+//   thread B: a copy of the DepthNet on the last frame, and the PoseNet on the other pairs.
+// The copies (train/replica.hpp) take the networks' weights at the start of the step and keep
+// their own gradients, scratch and BatchNorm statistics; after the forward calls their
+// statistics are folded into the networks' (as if their calls had run there last), after the
+// backward calls their gradients are added. Every network object runs its calls in a fixed order
+// with serial inner loops, so the result does not depend on the thread count (1 thread runs the
+// same calls one after the other). A DepthNet call costs about two PoseNet calls at the same
+// width, so with 3 frames and 4 pairs each thread gets about half (before the copies, one thread
+// ran every DepthNet call and waited for nothing while the other idled a third of the step at
+// 416×128). The objective between them uses every thread. Off: the DepthNet calls and then the
+// PoseNet calls, each call with every thread in its inner loops (results may then differ in the
+// last bits between thread counts: Eigen's threaded GEMM). Small steps keep the older rule, one
+// thread for all DepthNet calls and one for all PoseNet calls, without copies: below
+// `split_min_pixels` (B·H·W of the target) the copies' per-step cost (copying the weights,
+// adding the gradients) outweighs what balancing gains (bench/README.md, 2026-12-20 (late): at the
+// demo's 4×104×32 the split step was 4 % slower, at 4×208×64 5–12 % and at 4×416×128 ~10 %
+// faster). The copies cost memory: the networks' weights, gradients and per-layer workspaces a
+// second time (peak RSS of a full-width 4×832×256 step 6.9 GiB against 5.5 GiB without them);
+// set `split_min_pixels` above the batch's pixels to go without, `release_copies()` frees them.
 #pragma once
 
 #include <array>
@@ -33,6 +49,7 @@
 #include "coprou/loss/objective.hpp"
 #include "coprou/nn/upsample.hpp"
 #include "coprou/train/model.hpp"
+#include "coprou/train/replica.hpp"
 
 namespace coprou {
 namespace train {
@@ -52,6 +69,7 @@ template <typename T, typename Model = VoModel<T>>
 class TrainStep {
   static constexpr bool kVit = std::is_same<Model, VitVoModel<T>>::value;
   using DepthCache = std::conditional_t<kVit, nn::DptCache<T>, nn::DepthNetCache<T>>;
+  using DepthNetwork = std::conditional_t<kVit, nn::DptHead<T>, nn::DepthNet<T>>;  // what the step trains
 
  public:
   explicit TrainStep(const LossConfig& cfg) : objective_(cfg) {}
@@ -59,10 +77,18 @@ class TrainStep {
   /// output weights learn at the same speed under Adam whatever the scale (Adam is invariant to
   /// it per element); what shrinks is Σ's pull on the features it shares with the disparity.
   double sigma_grad_scale = 1.0;
-  /// Runs the DepthNet and the PoseNet on two threads at once (see the header; no effect with
-  /// one thread).
+  /// Shares the network calls between two threads with copies of the networks (see the header;
+  /// with one thread the same calls run in turn).
   bool concurrent_networks = true;
+  /// Steps whose target has fewer than this many pixels over the batch (B·H·W) run without the
+  /// copies: the DepthNet calls on one thread, the PoseNet calls on the other (see the header).
+  Index split_min_pixels = Index(1) << 15;
   Objective<T>& objective() { return objective_; }
+  /// Frees the network copies (a later step that needs them makes them again).
+  void release_copies() {
+    depth_copy_.release();
+    pose_copy_.release();
+  }
 
   /// Steps 1–5: forward, the objective, backward into the model's parameter gradients. The same
   /// as `forward`, `objective_backward` and `networks_backward` in turn; between the last two a
@@ -85,31 +111,49 @@ class TrainStep {
     model.set_training(true);
     frames_.resize(F);
     pairs_.resize(2 * K);
-    auto depth_forward = [&] {
-      for (size_t f = 0; f < F; ++f) {
-        Frame& fr = frames_[f];
-        fr.img = f == 0 ? in.tgt : in.refs[f - 1];
-        if constexpr (kVit) {
-          fr.features = in.features[f];
-          check(fr.features != nullptr, "TrainStep: no features for frame ", f);
-          model.depth.depth_head.forward(*fr.features, fr.img->dimension(2), fr.img->dimension(3), fr.cache);
-        } else {
-          model.depth.forward(*fr.img, fr.cache);
-        }
-        nn::split_depth_sigma_forward(output(fr.cache), fr.depth, fr.sigma);
+    for (size_t f = 0; f < F; ++f) {
+      frames_[f].img = f == 0 ? in.tgt : in.refs[f - 1];
+      if constexpr (kVit) {
+        frames_[f].features = in.features[f];
+        check(frames_[f].features != nullptr, "TrainStep: no features for frame ", f);
       }
+    }
+    DepthNetwork& depth = depth_network(model);
+    split_ = concurrent_networks &&
+             in.tgt->dimension(0) * in.tgt->dimension(2) * in.tgt->dimension(3) >= split_min_pixels;
+    DepthNetwork& depth_copy = split_ ? depth_copy_.prepare(depth) : depth;
+    nn::PoseNet<T>& pose_copy = split_ ? pose_copy_.prepare(model.pose) : model.pose;
+    auto depth_forward = [&](size_t f, DepthNetwork& net) {
+      Frame& fr = frames_[f];
+      if constexpr (kVit)
+        net.forward(*fr.features, fr.img->dimension(2), fr.img->dimension(3), fr.cache);
+      else
+        net.forward(*fr.img, fr.cache);
+      nn::split_depth_sigma_forward(output(fr.cache), fr.depth, fr.sigma);
     };
-    auto pose_forward = [&] {
-      for (size_t k = 0; k < K; ++k)
-        for (int dir = 0; dir < 2; ++dir) {
-          Pair& p = pairs_[2 * k + dir];
-          const Tensor4<T>& a = dir == 0 ? *in.tgt : *in.refs[k];
-          const Tensor4<T>& b = dir == 0 ? *in.refs[k] : *in.tgt;
-          nn::concat_channels_forward(a, b, p.input);
-          model.pose.forward(p.input, p.cache);
-        }
+    auto pose_forward = [&](size_t i, nn::PoseNet<T>& net) {
+      Pair& p = pairs_[i];
+      const size_t k = i / 2;
+      const Tensor4<T>& a = i % 2 == 0 ? *in.tgt : *in.refs[k];
+      const Tensor4<T>& b = i % 2 == 0 ? *in.refs[k] : *in.tgt;
+      nn::concat_channels_forward(a, b, p.input);
+      net.forward(p.input, p.cache);
     };
-    both(depth_forward, pose_forward);
+    both(
+        [&] {
+          for (size_t f = 0; f < F; ++f)
+            if (!on_copy_frame(f)) depth_forward(f, depth);
+          if (split_) pose_forward(pairs_.size() - 1, pose_copy);
+        },
+        [&] {
+          if (split_) depth_forward(F - 1, depth_copy);
+          for (size_t i = 0; i < pairs_.size(); ++i)
+            if (!on_copy_pair(i)) pose_forward(i, model.pose);
+        });
+    if (split_) {
+      depth_copy_.fold_statistics(depth);
+      pose_copy_.fold_statistics(model.pose);
+    }
     ObjectiveInputs<T> oi;
     oi.tgt_img = in.tgt;
     oi.intrinsics = in.intrinsics;
@@ -149,24 +193,40 @@ class TrainStep {
   /// parameter gradients (accumulated over the DepthNet's frames and the PoseNet's pairs).
   void networks_backward(Model& model) {
     const bool with_sigma = objective_.config().uses_sigma();
-    auto depth_backward = [&] {
-      for (Frame& fr : frames_) {
-        resize_zero(d_out_, dims_of(output(fr.cache)));
-        if (with_sigma && sigma_grad_scale != 1.0) {
-          T* ds = fr.d_sigma.data();
-          for (Index i = 0; i < fr.d_sigma.size(); ++i) ds[i] *= T(sigma_grad_scale);
-        }
-        nn::split_depth_sigma_backward(fr.depth, &fr.d_depth, with_sigma ? &fr.d_sigma : nullptr, d_out_);
-        if constexpr (kVit)
-          model.depth.depth_head.backward(*fr.features, d_out_, {{nullptr, nullptr, nullptr, nullptr}}, fr.cache);
-        else
-          model.depth.backward(*fr.img, {&d_out_, nullptr, nullptr, nullptr}, nullptr, fr.cache);
+    DepthNetwork& depth = depth_network(model);
+    const size_t F = frames_.size();
+    auto depth_backward = [&](size_t f, DepthNetwork& net, Tensor4<T>& d_out) {
+      Frame& fr = frames_[f];
+      resize_zero(d_out, dims_of(output(fr.cache)));
+      if (with_sigma && sigma_grad_scale != 1.0) {
+        T* ds = fr.d_sigma.data();
+        for (Index i = 0; i < fr.d_sigma.size(); ++i) ds[i] *= T(sigma_grad_scale);
       }
+      nn::split_depth_sigma_backward(fr.depth, &fr.d_depth, with_sigma ? &fr.d_sigma : nullptr, d_out);
+      if constexpr (kVit)
+        net.backward(*fr.features, d_out, {{nullptr, nullptr, nullptr, nullptr}}, fr.cache);
+      else
+        net.backward(*fr.img, {&d_out, nullptr, nullptr, nullptr}, nullptr, fr.cache);
     };
-    auto pose_backward = [&] {
-      for (auto& p : pairs_) model.pose.backward(p.input, p.d_pose, nullptr, p.cache);
+    auto pose_backward = [&](size_t i, nn::PoseNet<T>& net) {
+      Pair& p = pairs_[i];
+      net.backward(p.input, p.d_pose, nullptr, p.cache);
     };
-    both(depth_backward, pose_backward);
+    both(
+        [&] {
+          for (size_t f = 0; f < F; ++f)
+            if (!on_copy_frame(f)) depth_backward(f, depth, d_out_[0]);
+          if (split_) pose_backward(pairs_.size() - 1, pose_copy_.copy());
+        },
+        [&] {
+          if (split_) depth_backward(F - 1, depth_copy_.copy(), d_out_[1]);
+          for (size_t i = 0; i < pairs_.size(); ++i)
+            if (!on_copy_pair(i)) pose_backward(i, model.pose);
+        });
+    if (split_) {
+      depth_copy_.add_gradients(depth);
+      pose_copy_.add_gradients(model.pose);
+    }
   }
 
   /// After `run`: D and Σ of frame f (0 the target, k + 1 reference k), [B,1,H,W].
@@ -214,6 +274,16 @@ class TrainStep {
     b();
   }
 
+  static DepthNetwork& depth_network(Model& m) {
+    if constexpr (kVit)
+      return m.depth.depth_head;
+    else
+      return m.depth;
+  }
+  // The fixed rule of the header: the last frame and the last pair run on the copies.
+  bool on_copy_frame(size_t f) const { return split_ && f + 1 == frames_.size(); }
+  bool on_copy_pair(size_t i) const { return split_ && i + 1 == pairs_.size(); }
+
   static const Tensor4<T>& output(const nn::DepthNetCache<T>& c) { return c.output(0); }
   static const Tensor4<T>& output(const nn::DptCache<T>& c) { return c.out; }
 
@@ -231,7 +301,10 @@ class TrainStep {
   Objective<T> objective_;
   std::vector<Frame> frames_;
   std::vector<Pair> pairs_;
-  Tensor4<T> d_out_;  // [B,2,H,W], d of the DepthNet's head 0
+  NetworkReplica<T, DepthNetwork> depth_copy_;
+  NetworkReplica<T, nn::PoseNet<T>> pose_copy_;
+  bool split_ = false;  // this step's calls shared with the copies (concurrent_networks when it began)
+  Tensor4<T> d_out_[2];  // [B,2,H,W], d of head 0 of the DepthNet and of its copy
 };
 
 }  // namespace train
