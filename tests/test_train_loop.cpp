@@ -283,24 +283,38 @@ TEST_CASE("train: killed with SIGKILL at any point, then resumed, equals the uni
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const std::string ref_pose = slurp(a + "/final/posenet.safetensors"), ref_depth = slurp(a + "/final/depthnet.safetensors");
   REQUIRE(!ref_pose.empty());
-  int killed = 0;
-  for (double f : {0.15, 0.4, 0.65, 0.9}) {
-    const std::string b = base_dir() + "/run_kill_" + std::to_string(int(f * 100));
+  // Kills at fractions of the reference's wall time land anywhere (inside a checkpoint write,
+  // too) but may miss the run when the machine's load changes between runs; kills right after a
+  // checkpoint file appears always land inside the run (its later steps are still to come).
+  int killed_timed = 0, killed_after_checkpoint = 0;
+  auto kill_and_resume = [&](const std::string& b, const std::string& wait_then_kill, int& killed) {
     const std::string cmd = std::string(COPROU_BINARY_DIR) + "/bin/coprou train --config '" + cfg + "' --out '" + b +
-                            "' --quiet --set checkpoint_every=1 >/dev/null 2>&1 & pid=$!; sleep " +
-                            std::to_string(f * wall) + "; kill -9 $pid 2>/dev/null && echo killed; wait $pid";
+                            "' --quiet --set checkpoint_every=1 >/dev/null 2>&1 & pid=$!; " + wait_then_kill +
+                            "; kill -9 $pid 2>/dev/null && echo killed; wait $pid";
     const std::string marker = base_dir() + "/killed";
     std::system(("(" + cmd + ") > '" + marker + "' 2>/dev/null").c_str());
     killed += slurp(marker).find("killed") != std::string::npos;
-    INFO("killed at " << f << " of " << wall << " s");
     const Run r = coprou_cmd("train --config '" + cfg + "' --out '" + b + "' --quiet --resume --set checkpoint_every=1");
     INFO(r.err);
     REQUIRE(r.status == 0);
     CHECK(slurp(b + "/final/posenet.safetensors") == ref_pose);
     CHECK(slurp(b + "/final/depthnet.safetensors") == ref_depth);
     CHECK(cli_test::logged_totals(b + "/log.jsonl") == cli_test::logged_totals(a + "/log.jsonl"));
+  };
+  for (double f : {0.15, 0.4, 0.65, 0.9}) {
+    INFO("killed at " << f << " of " << wall << " s");
+    kill_and_resume(base_dir() + "/run_kill_" + std::to_string(int(f * 100)), "sleep " + std::to_string(f * wall),
+                    killed_timed);
   }
-  CHECK(killed >= 2);  // most kills landed inside the run
+  for (int step : {2, 4}) {
+    INFO("killed after the checkpoint of step " << step);
+    const std::string b = base_dir() + "/run_kill_after_" + std::to_string(step);
+    const std::string file = b + "/checkpoints/" + train::checkpoint_name(step);
+    kill_and_resume(b, "while [ ! -e '" + file + "' ] && kill -0 $pid 2>/dev/null; do sleep 0.002; done",
+                    killed_after_checkpoint);
+  }
+  CHECK(killed_after_checkpoint == 2);
+  if (killed_timed == 0) WARN("none of the timed kills landed inside its run (the load changed)");
 
   // a latest checkpoint that does not read (truncated) is reported; the previous one is used
   const std::string c = base_dir() + "/run_kill_truncated";

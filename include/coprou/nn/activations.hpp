@@ -9,6 +9,8 @@
 #include <algorithm>
 #include <cmath>
 
+#include <Eigen/Core>
+
 #include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
 #include "coprou/nn/param.hpp"
@@ -24,6 +26,30 @@ void elementwise(Index n, Fn&& fn) {
     const Index end = std::min<Index>(n, (k + 1) * chunk);
     for (Index i = k * chunk; i < end; ++i) fn(i);
   });
+}
+// b[i] = ELU(a[i]) for i in [0, n) (b may be a). Built for AVX2 or wider: Eigen's vectorised
+// expm1 on the non-positive part (libm's scalar expm1f was 3 % of a demo training step; this is
+// 3.3× faster with AVX-512). Eigen's expm1 is its own (exp, then a log correction): within 2 ulp of
+// std::expm1. With SSE only, 4 lanes of it are slower than libm (2× in a test), so such builds
+// keep std::expm1.
+template <typename T>
+void elu_range(const T* a, T* b, Index n) {
+#if defined(__AVX2__) || defined(__AVX512F__)
+  using Array = Eigen::Array<T, Eigen::Dynamic, 1>;
+  constexpr Index kBlock = 256;
+  T e[kBlock];
+  for (Index s = 0; s < n; s += kBlock) {
+    const Index m = std::min(kBlock, n - s);
+    // expm1 of min(x, 0) (no overflow for large x), then a blend GCC vectorises (Eigen's select
+    // does not); `x <= 0` is false for a NaN, which therefore stays a NaN.
+    Eigen::Map<Array>(e, m) = Eigen::Map<const Array>(a + s, m).min(T(0)).expm1();
+    const T* x = a + s;
+    T* y = b + s;
+    for (Index i = 0; i < m; ++i) y[i] = x[i] <= T(0) ? e[i] : x[i];
+  }
+#else
+  for (Index i = 0; i < n; ++i) b[i] = a[i] > T(0) ? a[i] : std::expm1(a[i]);
+#endif
 }
 }  // namespace detail
 
@@ -63,7 +89,7 @@ void elu_forward(const Tensor<T, R>& x, Tensor<T, R>& y) {
   ensure_shape(y, dims_of(x));
   const T* a = x.data();
   T* b = y.data();
-  detail::elementwise<T>(x.size(), [&](Index i) { b[i] = a[i] > T(0) ? a[i] : std::expm1(a[i]); });
+  parallel_range(x.size(), [&](int64_t s, int64_t e) { detail::elu_range(a + s, b + s, e - s); });
 }
 template <typename T, int R>
 void elu_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& dx) {
@@ -76,7 +102,7 @@ void elu_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& d
 template <typename T, int R>
 void elu_inplace(Tensor<T, R>& x) {
   T* a = x.data();
-  detail::elementwise<T>(x.size(), [&](Index i) { a[i] = a[i] > T(0) ? a[i] : std::expm1(a[i]); });
+  parallel_range(x.size(), [&](int64_t s, int64_t e) { detail::elu_range(a + s, a + s, e - s); });
 }
 /// dy ← dy·ELU'(x) in place, from the output y.
 template <typename T, int R>
