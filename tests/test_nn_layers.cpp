@@ -337,6 +337,39 @@ TEST_CASE("Winograd convolution gives the same bytes with 1 and 2 threads", "[nn
 }
 #endif
 
+#ifdef _OPENMP
+// nn::product at the top level cuts C into tiles run on the threads; each tile must hold the
+// bits of the one serial product (Eigen's inner blocking depends on K alone), in float and double,
+// for every transpose, with and without accumulation, with K above Eigen's block depth.
+template <typename T>
+void check_tiled_product(Index M, Index N, Index K, bool transA, bool transB, bool accumulate, Rng& rng) {
+  std::vector<T> A(size_t(M * K)), B(size_t(K * N)), C0(size_t(M * N)), C1, C2;
+  for (T& v : A) v = T(rng.uniform(-1, 1));
+  for (T& v : B) v = T(rng.uniform(-1, 1));
+  for (T& v : C0) v = T(rng.uniform(-1, 1));
+  C1 = C0;
+  C2 = C0;
+  nn::gemm(accumulate, M, N, K, A.data(), transA ? M : K, transA, B.data(), transB ? K : N, transB, C1.data(), N);
+  const int saved = omp_get_max_threads();
+  omp_set_num_threads(2);
+  nn::product(accumulate, M, N, K, A.data(), transA, B.data(), transB, C2.data());
+  omp_set_num_threads(saved);
+  INFO(M << "x" << N << "x" << K << " transA " << transA << " transB " << transB << " accumulate " << accumulate);
+  CHECK(std::memcmp(C1.data(), C2.data(), C1.size() * sizeof(T)) == 0);
+}
+
+TEST_CASE("GEMM: the threaded product gives the bytes of the serial one", "[nn][gemm]") {
+  Rng rng(83);
+  const Index shapes[][3] = {{64, 3328, 576}, {512, 52, 4608}, {3, 5, 7}, {100, 100, 300}, {17, 1000, 33},
+                             {256, 50, 1000}, {6, 20000, 2}, {200, 47, 1}};
+  for (const auto& s : shapes)
+    for (int t = 0; t < 8; ++t) {
+      check_tiled_product<float>(s[0], s[1], s[2], t & 1, t & 2, t & 4, rng);
+      if (t == 0 || t == 7) check_tiled_product<double>(s[0], s[1], s[2], t & 1, t & 2, t & 4, rng);
+    }
+}
+#endif
+
 TEST_CASE("backward accumulates and a wrong gradient fails the check", "[nn][conv]") {
   Rng rng(3);
   nn::Conv2d<double> conv(2, 2, 3, 1, 1, true);

@@ -20,9 +20,8 @@
 // at a time); backward recomputes the columns from x, so a Conv2d call keeps nothing for
 // backward but its input, which the caller holds anyway.
 // Threads: im2col/col2im are split over (item, input channel) (static partition); the GEMM is
-// Eigen's, which uses OpenMP itself; its blocking may depend on the thread count, so float
-// results can differ in the last bits between thread counts (never between runs with the same
-// count).
+// nn::product (gemm.hpp): Eigen's serial kernel on tiles of the output split over the threads,
+// with the bits of one serial product, so results do not depend on the thread count.
 #pragma once
 
 #include <algorithm>

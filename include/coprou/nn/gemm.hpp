@@ -9,6 +9,7 @@
 // the thread count). Uses Eigen internals that are the same in Eigen 3.3 and 3.4.
 #pragma once
 
+#include <algorithm>
 #include <vector>
 
 #include <Eigen/Core>
@@ -65,24 +66,33 @@ void gemm(bool accumulate, Index M, Index N, Index K, const T* A, Index lda, boo
 
 /// The same product on contiguous row-major buffers (row strides = the stored column counts),
 /// for callers that may run at the top level: inside a running parallel region or with one
-/// thread it is gemm() (serial, persistent panels); otherwise Eigen's product expression, which
-/// splits the product over the threads (and allocates its panels each time). On one thread both
-/// compute the same bits (the same kernel and blocking).
+/// thread it is gemm() (serial, persistent panels); otherwise C is cut into tiles by its shape
+/// alone — column blocks when N ≥ M, else row blocks, 8 or fewer, multiples of 48 columns or 16
+/// rows — and the tiles run gemm() split over the threads. Eigen's serial blocking of the inner
+/// dimension depends on K alone, so a tile's values are those of the whole product
+/// (tests/test_nn_layers.cpp checks the bytes): the result does not depend on the thread count,
+/// and no panel is allocated (Eigen's threaded product expression allocated its panels on every
+/// call: 16 % page faults in a B = 1 PoseNet forward).
 template <typename T>
 void product(bool accumulate, Index M, Index N, Index K, const T* A, bool transA, const T* B, bool transB, T* C) {
+  const Index lda = transA ? M : K, ldb = transB ? K : N;
   const bool serial = max_threads() == 1
 #ifdef _OPENMP
                       || omp_in_parallel()
 #endif
       ;
-  if (serial) return gemm(accumulate, M, N, K, A, transA ? M : K, transA, B, transB ? K : N, transB, C, N);
-  using Mat = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-  Eigen::Map<const Mat> a(A, transA ? K : M, transA ? M : K), b(B, transB ? N : K, transB ? K : N);
-  Eigen::Map<Mat> c(C, M, N);
-  if (!transA && !transB) accumulate ? void(c.noalias() += a * b) : void(c.noalias() = a * b);
-  else if (transA && !transB) accumulate ? void(c.noalias() += a.transpose() * b) : void(c.noalias() = a.transpose() * b);
-  else if (!transA && transB) accumulate ? void(c.noalias() += a * b.transpose()) : void(c.noalias() = a * b.transpose());
-  else accumulate ? void(c.noalias() += a.transpose() * b.transpose()) : void(c.noalias() = a.transpose() * b.transpose());
+  if (serial) return gemm(accumulate, M, N, K, A, lda, transA, B, ldb, transB, C, N);
+  const bool by_columns = N >= M;
+  const Index extent = by_columns ? N : M, unit = by_columns ? 48 : 16;
+  const Index step = std::max(unit, (extent + 8 * unit - 1) / (8 * unit) * unit);
+  const Index tiles = (extent + step - 1) / step;
+  parallel_for(tiles, [&](int64_t t) {
+    const Index lo = t * step, n = std::min(step, extent - lo);
+    if (by_columns)  // columns lo … lo+n of op(B) and of C
+      gemm(accumulate, M, n, K, A, lda, transA, transB ? B + lo * ldb : B + lo, ldb, transB, C + lo, N);
+    else  // rows lo … lo+n of op(A) and of C
+      gemm(accumulate, n, N, K, transA ? A + lo : A + lo * lda, lda, transA, B, ldb, transB, C + lo * N, N);
+  });
 }
 
 }  // namespace nn

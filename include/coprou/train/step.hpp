@@ -24,8 +24,8 @@
 // width, so with 3 frames and 4 pairs each thread gets about half (before the copies, one thread
 // ran every DepthNet call and waited for nothing while the other idled a third of the step at
 // 416×128). The objective between them uses every thread. Off: the DepthNet calls and then the
-// PoseNet calls, each call with every thread in its inner loops (results may then differ in the
-// last bits between thread counts: Eigen's threaded GEMM). Small steps keep the older rule, one
+// PoseNet calls, each call with every thread in its inner loops (the DPT head's Eigen GEMMs
+// may then round differently with another thread count). Small steps keep the older rule, one
 // thread for all DepthNet calls and one for all PoseNet calls, without copies: below
 // `split_min_pixels` (B·H·W of the target) the copies' per-step cost (copying the weights,
 // adding the gradients) outweighs what balancing gains (bench/README.md, 2026-12-20 (late): at the
