@@ -10,10 +10,10 @@
 // gradient back to the SSIM window moments (then their row adjoint) and to the sampled values;
 // row y − 2 then takes the column adjoint, the bilinear backward (scattered into the reference
 // depth and Σ, and to the sampling position) and the warp backward (target depth; per-row pose
-// partials summed in pixel order, then rows in order).
+// partials in four interleaved double sums of a fixed order, then rows in order).
 // Every row pass is a loop over the pixels of the row with structure-of-arrays operands and no
 // branches (selects, gathers at clamped indices), so that the compiler vectorises it; only the
-// logarithms, the double sums and the scatters run scalar. Everything runs serially inside the
+// logarithms, the square roots, the double sums and the scatters run scalar. Everything runs serially inside the
 // calling term, so the results do not depend on the thread count. The test oracle is the
 // op-by-op term (tests/test_loss_fused.cpp: fused == op-by-op to 1e-10 in double under every
 // preset and switch).
@@ -22,6 +22,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 #include "coprou/geometry/warp.hpp"
@@ -31,11 +32,33 @@
 #include "coprou/loss/pair_io.hpp"
 #include "coprou/loss/ssim.hpp"
 
-#if defined(_OPENMP)
-#define COPROU_SIMD _Pragma("omp simd")
-#else
-#define COPROU_SIMD
-#endif
+// The four taps of pixel q's bilinear cell in `plane` (x0 = −2 marks an invalid pixel; taps
+// outside the image read 0), gathered at clamped indices so that the loads are unconditional.
+// A macro of locals, not a helper returning a struct: GCC vectorises the masks only so.
+#define COPROU_FUSED_TAPS(plane, X0, Y0, q)                                             \
+  const int32_t x0 = X0[q], y0 = Y0[q];                                                 \
+  const bool ok = x0 != -2;                                                             \
+  const bool inx0 = x0 >= 0, inx1 = x0 + 1 < Wi, iny0 = y0 >= 0, iny1 = y0 + 1 < Hi;     \
+  const int32_t cx0 = inx0 ? x0 : 0, cx1 = inx1 ? x0 + 1 : Wi - 1;                      \
+  const int32_t cy0 = (iny0 ? y0 : 0) * Wi, cy1 = (iny1 ? y0 + 1 : Hi - 1) * Wi;        \
+  const T v00 = (ok && iny0 && inx0) ? plane[cy0 + cx0] : T(0);                         \
+  const T v01 = (ok && iny0 && inx1) ? plane[cy0 + cx1] : T(0);                         \
+  const T v10 = (ok && iny1 && inx0) ? plane[cy1 + cx0] : T(0);                         \
+  const T v11 = (ok && iny1 && inx1) ? plane[cy1 + cx1] : T(0)
+
+// The warp of pixel q of the row (camera `c`, ry0..2 = the row's part of K⁻¹p): the ray K⁻¹p,
+// X = D·ray, X' = RX + t (p0..2) and (a, b, c) = KX' (a, bb, cc). A macro of locals, shared by
+// the forward and the backward row loops, so that both compute the same bits and vectorise.
+#define COPROU_FUSED_PROJECT(D, q)                                                       \
+  const T xf = static_cast<T>(static_cast<int32_t>(q));                                  \
+  const T ray0 = c.Ki[0] * xf + ry0, ray1 = c.Ki[3] * xf + ry1, ray2 = c.Ki[6] * xf + ry2; \
+  const T X0f = D[q] * ray0, X1f = D[q] * ray1, X2f = D[q] * ray2;                       \
+  const T p0 = c.R[0] * X0f + c.R[1] * X1f + c.R[2] * X2f + c.t[0];                      \
+  const T p1 = c.R[3] * X0f + c.R[4] * X1f + c.R[5] * X2f + c.t[1];                      \
+  const T p2 = c.R[6] * X0f + c.R[7] * X1f + c.R[8] * X2f + c.t[2];                      \
+  const T a = c.K[0] * p0 + c.K[1] * p1 + c.K[2] * p2;                                   \
+  const T bb = c.K[3] * p0 + c.K[4] * p1 + c.K[5] * p2;                                  \
+  const T cc = c.K[6] * p0 + c.K[7] * p1 + c.K[8] * p2
 
 namespace coprou {
 
@@ -156,19 +179,16 @@ class FusedPairwise {
   int32_t* ints(int k) { return reinterpret_cast<int32_t*>(rows_ + k * cur_W_); }
   T* row(int k) { return rows_ + k * cur_W_; }
 
-  /// The warp of row y: X = D·K⁻¹p, X' = RX + t, (a, b, c) = KX', Z = max(c, min_depth), the
-  /// sampling position (SPEC §3.1–3.2, as warp_forward), and the bilinear cell of valid pixels.
-  /// Writes the cache's rows and x0, y0, wx, wy of the row scratch.
-  void warp_math(Index y, const T* D, Index W, T* ix, T* iy, T* valid, T* Z, int32_t* X0, int32_t* Y0, T* WX,
-                 T* WY) const {
+  /// The warp of row y: X = D·K⁻¹p, X' = RX + t, (a, b, c) = KX', Z = max(c, min_depth) and the
+  /// sampling position (SPEC §3.1–3.2, as warp_forward). Writes the cache's rows.
+  void warp_math(Index y, const T* D, Index W, T* ix, T* iy, T* valid, T* Z) const {
     if (cfg_->warp.sampling == Sampling::official)
-      warp_math<true>(y, D, W, ix, iy, valid, Z, X0, Y0, WX, WY);
+      warp_math<true>(y, D, W, ix, iy, valid, Z);
     else
-      warp_math<false>(y, D, W, ix, iy, valid, Z, X0, Y0, WX, WY);
+      warp_math<false>(y, D, W, ix, iy, valid, Z);
   }
   template <bool official>
-  void warp_math(Index y, const T* D, Index W, T* ix, T* iy, T* valid, T* Z, int32_t* X0, int32_t* Y0, T* WX,
-                 T* WY) const {
+  void warp_math(Index y, const T* D, Index W, T* ix, T* iy, T* valid, T* Z) const {
     const Camera c = cam_;  // a local copy: the stores below cannot alias it
     const T min_depth = static_cast<T>(cfg_->warp.min_depth);
     const T Wm1 = T(W - 1), Hm1 = T(cur_H_ - 1), Wf = T(W), Hf = T(cur_H_);
@@ -176,14 +196,7 @@ class FusedPairwise {
     const T ry0 = c.Ki[1] * yf + c.Ki[2], ry1 = c.Ki[4] * yf + c.Ki[5], ry2 = c.Ki[7] * yf + c.Ki[8];
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
-      const T xf = static_cast<T>(static_cast<int32_t>(q));
-      const T X0f = D[q] * (c.Ki[0] * xf + ry0), X1f = D[q] * (c.Ki[3] * xf + ry1), X2f = D[q] * (c.Ki[6] * xf + ry2);
-      const T p0 = c.R[0] * X0f + c.R[1] * X1f + c.R[2] * X2f + c.t[0];
-      const T p1 = c.R[3] * X0f + c.R[4] * X1f + c.R[5] * X2f + c.t[1];
-      const T p2 = c.R[6] * X0f + c.R[7] * X1f + c.R[8] * X2f + c.t[2];
-      const T a = c.K[0] * p0 + c.K[1] * p1 + c.K[2] * p2;
-      const T bb = c.K[3] * p0 + c.K[4] * p1 + c.K[5] * p2;
-      const T cc = c.K[6] * p0 + c.K[7] * p1 + c.K[8] * p2;
+      COPROU_FUSED_PROJECT(D, q);
       const T z = cc >= min_depth ? cc : min_depth;  // NaN clamps too
       const T u = a / z, v = bb / z;
       T px, py;
@@ -205,9 +218,24 @@ class FusedPairwise {
       iy[q] = py;
       valid[q] = ok ? T(1) : T(0);
       Z[q] = z;
+    }
+  }
+
+  /// The bilinear cell of each pixel of a row from its sampling position: x0, y0 and the weights
+  /// wx, wy of x0 + 1, y0 + 1; x0 = y0 = −2 and zero weights where the pixel is invalid.
+  static void cell_row(const T* ix, const T* iy, const T* valid, Index W, Index H, int32_t* X0, int32_t* Y0, T* WX,
+                       T* WY) {
+    const T Wf = T(W), Hf = T(H);
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const T px = ix[q], py = iy[q];
+      const bool ok = valid[q] != T(0);
       // floor as GCC vectorises it (std::floor does not under -ftrapping-math): truncate, step
       // down where that rounded up; the clamp (a no-op for valid pixels) keeps the int32 exact
-      const T sx = std::min(std::max(px, T(-1)), Wf), sy = std::min(std::max(py, T(-1)), Hf);
+      // and sends NaN (exact sampling of a NaN depth) to −1: no out-of-range conversion
+      T sx = px >= T(-1) ? px : T(-1), sy = py >= T(-1) ? py : T(-1);
+      sx = sx <= Wf ? sx : Wf;
+      sy = sy <= Hf ? sy : Hf;
       T fx = T(static_cast<int32_t>(sx)), fy = T(static_cast<int32_t>(sy));
       fx = fx > sx ? fx - T(1) : fx;
       fy = fy > sy ? fy - T(1) : fy;
@@ -226,15 +254,7 @@ class FusedPairwise {
     const int32_t Wi = static_cast<int32_t>(W), Hi = static_cast<int32_t>(H);
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
-      const int32_t x0 = X0[q], y0 = Y0[q];
-      const bool ok = x0 != -2;
-      const bool inx0 = x0 >= 0, inx1 = x0 + 1 < Wi, iny0 = y0 >= 0, iny1 = y0 + 1 < Hi;
-      const int32_t cx0 = inx0 ? x0 : 0, cx1 = inx1 ? x0 + 1 : Wi - 1;
-      const int32_t cy0 = (iny0 ? y0 : 0) * Wi, cy1 = (iny1 ? y0 + 1 : Hi - 1) * Wi;
-      const T v00 = (ok && iny0 && inx0) ? plane[cy0 + cx0] : T(0);
-      const T v01 = (ok && iny0 && inx1) ? plane[cy0 + cx1] : T(0);
-      const T v10 = (ok && iny1 && inx0) ? plane[cy1 + cx0] : T(0);
-      const T v11 = (ok && iny1 && inx1) ? plane[cy1 + cx1] : T(0);
+      COPROU_FUSED_TAPS(plane, X0, Y0, q);
       const T wx = WX[q], wy = WY[q];
       const T s = (T(1) - wy) * ((T(1) - wx) * v00 + wx * v01) + wy * ((T(1) - wx) * v10 + wx * v11);
       out[q] = ok ? s : T(0);
@@ -247,15 +267,7 @@ class FusedPairwise {
     const int32_t Wi = static_cast<int32_t>(W), Hi = static_cast<int32_t>(H);
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
-      const int32_t x0 = X0[q], y0 = Y0[q];
-      const bool ok = x0 != -2;
-      const bool inx0 = x0 >= 0, inx1 = x0 + 1 < Wi, iny0 = y0 >= 0, iny1 = y0 + 1 < Hi;
-      const int32_t cx0 = inx0 ? x0 : 0, cx1 = inx1 ? x0 + 1 : Wi - 1;
-      const int32_t cy0 = (iny0 ? y0 : 0) * Wi, cy1 = (iny1 ? y0 + 1 : Hi - 1) * Wi;
-      const T v00 = (ok && iny0 && inx0) ? plane[cy0 + cx0] : T(0);
-      const T v01 = (ok && iny0 && inx1) ? plane[cy0 + cx1] : T(0);
-      const T v10 = (ok && iny1 && inx0) ? plane[cy1 + cx0] : T(0);
-      const T v11 = (ok && iny1 && inx1) ? plane[cy1 + cx1] : T(0);
+      COPROU_FUSED_TAPS(plane, X0, Y0, q);
       const T wx = WX[q], wy = WY[q], g = ok ? go[q] : T(0);
       gx[q] += g * ((T(1) - wy) * (v01 - v00) + wy * (v11 - v10));
       gy[q] += g * ((T(1) - wx) * (v10 - v00) + wx * (v11 - v01));
@@ -269,8 +281,9 @@ class FusedPairwise {
     cur_H_ = H;
     int32_t *X0 = ints(32), *Y0 = ints(33);
     T *WX = row(34), *WY = row(35);
-    warp_math(y, &(*in.tgt_depth)(b, 0, y, 0), W, &w.ix(b, y, 0), &w.iy(b, y, 0), &w.valid(b, y, 0),
-              &w.computed_depth(b, y, 0), X0, Y0, WX, WY);
+    T *ix = &w.ix(b, y, 0), *iy = &w.iy(b, y, 0), *valid = &w.valid(b, y, 0);
+    warp_math(y, &(*in.tgt_depth)(b, 0, y, 0), W, ix, iy, valid, &w.computed_depth(b, y, 0));
+    cell_row(ix, iy, valid, W, H, X0, Y0, WX, WY);
     const T* img = &(*in.ref_img)(b, 0, 0, 0);
     T* wi = &(*m.warped_img)(b, 0, y, 0);
     for (int c = 0; c < 3; ++c) sample_row(img + c * N, H, W, X0, Y0, WX, WY, wi + c * N);
@@ -447,55 +460,82 @@ class FusedPairwise {
     const T *It = st.It + o, *Iw = st.Iw + o;
     const T *M = st.M, *diff = st.diff, *sigma = st.sigma, *ws = st.ws, *root = st.root, *rr = st.rr, *S = st.S;
     const T *Z = st.Z, *Dw = st.Dw, *Sraw = st.Sraw, *St = st.St;
-    // switches as exact identities, not selects that guard arithmetic (see forward_row)
+    // Small loops, switches as exact identities or as row pointers chosen outside the loop: GCC
+    // does not vectorise a loop whose select on a loop-invariant switch guards a load or
+    // arithmetic (it sinks them into a branch).
     const T k_sigma = uses_sigma ? T(1) : T(0), k_self_grad = self_grad ? T(1) : T(0);
-    const T k_gw = sigma_weight ? T(1) : T(0);
+    const T k_self = self_off ? T(0) : T(1), k_gw = sigma_weight ? T(1) : T(0);
+    const T clamp_bound = clamp_l1 ? T(1) : std::numeric_limits<T>::infinity();
+    T* d_r = row(45);     // [c][W] (45, 46, 47)
+    T* d_sig = row(48);   // ∂/∂σ_eff
+    T* d_diff = row(49);  // ∂/∂diff
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
       const T Mq = M[q];
       const T gp = sp * Mq, gg = sg * Mq;
-      const T sw = self_off ? T(1) : T(1) - diff[q];
+      const T sw = T(1) - k_self * diff[q];
       const T sig = sigma[q];
-      T d_sigma = 0, d_diff = 0;
+      T ds = 0, dd = 0;
 #pragma GCC unroll 3
       for (int c = 0; c < 3; ++c) {
         const T rc = rr[c * W + q];
         const T rw = rc * sw;
         // photo = rw/σ + log σ → ∂/∂rw = 1/σ, ∂/∂σ = 1/σ − rw/σ² (σ = 1 without uncertainty)
         const T d_rw = gp / sig;
-        d_sigma += k_sigma * (gp * (T(1) / sig - rw / (sig * sig)));
-        const T d_r = d_rw * sw;
-        d_diff -= k_self_grad * (d_rw * rc);
-        // residual: L1 part to Ĩ (no gradient above the clamp), SSIM part to its moments
-        const T e = It[c * N + q] - Iw[c * N + q];
+        ds += k_sigma * (gp * (T(1) / sig - rw / (sig * sig)));
+        d_r[c * W + q] = d_rw * sw;
+        dd -= k_self_grad * (d_rw * rc);
+      }
+      d_sig[q] = ds;
+      d_diff[q] = dd + gg * (T(1) - k_gw * sig);
+    }
+    // residual: the L1 part to Ĩ (none above the clamp), the SSIM part to its window moments
+    for (int c = 0; c < 3; ++c) {
+      const T* dr = d_r + c * W;
+      const T *Itc = It + c * N, *Iwc = Iw + c * N;
+      T* dIc = dI + c * N;
+      COPROU_SIMD
+      for (Index q = 0; q < W; ++q) {
+        const T e = Itc[q] - Iwc[q];
         const T sgn = e > T(0) ? T(1) : (e < T(0) ? T(-1) : T(0));
-        const bool passes = !(clamp_l1 && std::abs(e) > T(1));
-        dI[c * N + q] = passes ? -(w_l1 * d_r * sgn) : T(0);
-        if constexpr (with_ssim) {
-          const T* hc = h + c * 5 * W;
-          T gm[4];
-          detail::ssim_moment_grads(alpha * d_r, S[c * W + q], hc[q] * ninth, hc[W + q] * ninth, hc[2 * W + q] * ninth,
-                                    hc[3 * W + q] * ninth, hc[4 * W + q] * ninth, C1, C2, gm);
-          Gm[(c * 3 + 0) * W + q] = gm[1];  // ∂/∂μy
-          Gm[(c * 3 + 1) * W + q] = gm[2];  // ∂/∂E[x²] = ∂/∂E[y²]
-          Gm[(c * 3 + 2) * W + q] = gm[3];  // ∂/∂E[xy]
+        const T passes = std::abs(e) > clamp_bound ? T(0) : T(1);
+        dIc[q] = -(w_l1 * dr[q] * sgn) * passes;
+      }
+      if constexpr (with_ssim) {
+        const T* hc = h + c * 5 * W;
+        const T* Sc = S + c * W;
+        T *g0 = Gm + (c * 3) * W, *g1 = g0 + W, *g2 = g1 + W;
+        COPROU_SIMD
+        for (Index q = 0; q < W; ++q) {
+          T d_mx;  // ∂/∂μx: x is the target image, which has no gradient
+          detail::ssim_moment_grads(alpha * dr[q], Sc[q], hc[q] * ninth, hc[W + q] * ninth, hc[2 * W + q] * ninth,
+                                    hc[3 * W + q] * ninth, hc[4 * W + q] * ninth, C1, C2, d_mx, g0[q], g1[q], g2[q]);
+          // g0: ∂/∂μy, g1: ∂/∂E[x²] = ∂/∂E[y²], g2: ∂/∂E[xy]
         }
       }
-      d_diff += gg * (T(1) - k_gw * sig);
+    }
+    // geometry: diff = clamp(|Z − D̃|/(Z + D̃), 0, 1)
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
       T gz = 0, gd = 0;
-      detail::geometry_diff_grad(Z[q], Dw[q], d_diff, gz, gd);
-      dZ[q] = d_diff != T(0) ? gz : T(0);
-      dDw[q] = d_diff != T(0) ? gd : T(0);
-      // σ_eff = sqrt(Σ_t² + Σ̃²) (combined: ∂/∂Σ_t = Σ_t/σ, ∂/∂Σ̃ = Σ̃/σ) or Σ_t (single: 1 = 1/1);
-      // no gradient where the floor holds
-      const T st_q = St[q], sraw_q = Sraw[q], root_q = root[q];
-      const T s_floor = combined ? root_q : st_q;
-      const T num = combined ? st_q : T(1), den = combined ? root_q : T(1);
-      const bool above = uses_sigma && Mq != T(0) && !(s_floor < floor);
-      const T da = d_sigma * num / den, db = d_sigma * ws[q] / den;
-      dS[q] = above ? da : T(0);
-      const bool clamp_ok = combined & (sraw_q >= lo) & (sraw_q <= hi);
-      dSraw[q] = (above && clamp_ok) ? db : T(0);
+      detail::geometry_diff_grad(Z[q], Dw[q], d_diff[q], gz, gd);
+      dZ[q] = gz;
+      dDw[q] = gd;
+    }
+    // σ_eff = sqrt(Σ_t² + Σ̃²) (combined: ∂/∂Σ_t = Σ_t/σ, ∂/∂Σ̃ = Σ̃/σ) or Σ_t (single: 1/1);
+    // no gradient where the floor holds or outside the mask
+    T* ones = row(50);
+    std::fill_n(ones, W, T(1));
+    const T* s_floor = combined ? root : St;
+    const T* num = combined ? St : ones;
+    const T* den = combined ? root : ones;
+    const T k_combined = combined ? T(1) : T(0);
+    COPROU_SIMD
+    for (Index q = 0; q < W; ++q) {
+      const T above = (M[q] != T(0)) & !(s_floor[q] < floor) ? k_sigma : T(0);
+      const T clamp_ok = (Sraw[q] >= lo) & (Sraw[q] <= hi) ? k_combined : T(0);
+      dS[q] = above * (d_sig[q] * num[q] / den[q]);
+      dSraw[q] = above * clamp_ok * (d_sig[q] * ws[q] / den[q]);
     }
     if (dSt)
       for (Index q = 0; q < W; ++q) dSt[q] += dS[q];
@@ -536,34 +576,28 @@ class FusedPairwise {
     const T* dSraw = grad_ + 13 * N + o;
     const T* dZ = grad_ + 14 * N + o;
     const T* D = &(*in.tgt_depth)(b, 0, r, 0);
-    // the cell of each pixel, as forward found it (recomputed: the same arithmetic)
+    // the cell of each pixel from the positions forward stored
     int32_t *X0 = ints(32), *Y0 = ints(33);
     T *WX = row(34), *WY = row(35), *gix = row(3), *giy = row(4);
-    T *tix = row(36), *tiy = row(37), *tvalid = row(38), *tZ = row(39);
-    warp_math(r, D, W, tix, tiy, tvalid, tZ, X0, Y0, WX, WY);
+    const T* valid = &w.valid(b, r, 0);
+    cell_row(&w.ix(b, r, 0), &w.iy(b, r, 0), valid, W, H, X0, Y0, WX, WY);
     std::fill_n(gix, W, T(0));
     std::fill_n(giy, W, T(0));
     // images, then depth, then Σ: the op-by-op term's order of the position gradients
     for (int c = 0; c < 3; ++c) sample_grad_row(Is + c * N, H, W, X0, Y0, WX, WY, dI + c * N + o, gix, giy);
     T *gx2 = row(40), *gy2 = row(41);
-    std::fill_n(gx2, W, T(0));
-    std::fill_n(gy2, W, T(0));
-    sample_grad_row(&(*in.ref_depth)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, dDw, gx2, gy2);
-    COPROU_SIMD
-    for (Index q = 0; q < W; ++q) {
-      gix[q] += gx2[q];
-      giy[q] += gy2[q];
-    }
-    if (combined_) {
+    auto add_position_grad = [&](const T* plane, const T* go) {  // gix += a zeroed accumulator's sum
       std::fill_n(gx2, W, T(0));
       std::fill_n(gy2, W, T(0));
-      sample_grad_row(&(*in.ref_sigma)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, dSraw, gx2, gy2);
+      sample_grad_row(plane, H, W, X0, Y0, WX, WY, go, gx2, gy2);
       COPROU_SIMD
       for (Index q = 0; q < W; ++q) {
         gix[q] += gx2[q];
         giy[q] += gy2[q];
       }
-    }
+    };
+    add_position_grad(&(*in.ref_depth)(b, 0, 0, 0), dDw);
+    if (combined_) add_position_grad(&(*in.ref_sigma)(b, 0, 0, 0), dSraw);
     // scatters into the reference depth and Σ (scalar: taps of neighbours collide)
     T* gdep = g.ref_depth ? &(*g.ref_depth)(b, 0, 0, 0) : nullptr;
     T* gsig = combined_ && g.ref_sigma ? &(*g.ref_sigma)(b, 0, 0, 0) : nullptr;
@@ -586,17 +620,9 @@ class FusedPairwise {
     T* pr = row(45);  // 6 rows: pose partials per pixel
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
-      const bool ok = tvalid[q] != T(0);
+      const bool ok = valid[q] != T(0);
       const T gxq = ok ? gix[q] : T(0), gyq = ok ? giy[q] : T(0), gZ = ok ? dZ[q] : T(0);
-      const T xf = T(q);
-      const T ray0 = c.Ki[0] * xf + ry0, ray1 = c.Ki[3] * xf + ry1, ray2 = c.Ki[6] * xf + ry2;
-      const T X0f = D[q] * ray0, X1f = D[q] * ray1, X2f = D[q] * ray2;
-      const T p0 = c.R[0] * X0f + c.R[1] * X1f + c.R[2] * X2f + c.t[0];
-      const T p1 = c.R[3] * X0f + c.R[4] * X1f + c.R[5] * X2f + c.t[1];
-      const T p2 = c.R[6] * X0f + c.R[7] * X1f + c.R[8] * X2f + c.t[2];
-      const T a = c.K[0] * p0 + c.K[1] * p1 + c.K[2] * p2;
-      const T bb = c.K[3] * p0 + c.K[4] * p1 + c.K[5] * p2;
-      const T cc = c.K[6] * p0 + c.K[7] * p1 + c.K[8] * p2;
+      COPROU_FUSED_PROJECT(D, q);
       const bool clamped = !(cc >= min_depth);
       const T z = clamped ? min_depth : cc;
       // u = a/Z, v = b/Z: ∂u/∂X' = K₀/Z − a/Z²·∂Z/∂X', ∂Z/∂X' = K₂ (0 when clamped)
@@ -626,10 +652,14 @@ class FusedPairwise {
     if (g.pose) {
       double* partial = &row_partials_[static_cast<size_t>(b * H + r) * 6];
       for (int k = 0; k < 6; ++k) {
-        double acc = 0;
+        // four interleaved double sums (a fixed order: thread-count independent), not one chain
+        double acc[4] = {0, 0, 0, 0};
         const T* p = pr + k * W;
-        for (Index q = 0; q < W; ++q) acc += static_cast<double>(p[q]);  // pixel order
-        partial[k] += acc;
+        Index q = 0;
+        for (; q + 4 <= W; q += 4)
+          for (int j = 0; j < 4; ++j) acc[j] += static_cast<double>(p[q + j]);
+        for (; q < W; ++q) acc[0] += static_cast<double>(p[q]);
+        partial[k] += (acc[0] + acc[1]) + (acc[2] + acc[3]);
       }
     }
   }
@@ -645,3 +675,6 @@ class FusedPairwise {
 };
 
 }  // namespace coprou
+
+#undef COPROU_FUSED_TAPS
+#undef COPROU_FUSED_PROJECT
