@@ -18,6 +18,7 @@
 #include <memory>
 #include <vector>
 
+#include "coprou/core/error.hpp"
 #include "coprou/core/parallel.hpp"
 #include "coprou/nn/batchnorm.hpp"
 #include "coprou/nn/param.hpp"
@@ -39,10 +40,9 @@ class NetworkReplica {
       refs(*copy_, copy_refs_);
       nn::zero_grad<T>(*copy_);
     }
-    std::vector<nn::BatchNorm2d<T>*> own, copied;
-    batchnorms(net, own);
-    batchnorms(*copy_, copied);
-    for (size_t i = 0; i < own.size(); ++i) copied[i]->training = own[i]->training;
+    batchnorms(net, net_bns_);
+    batchnorms(*copy_, copy_bns_);
+    for (size_t i = 0; i < net_bns_.size(); ++i) copy_bns_[i]->training = net_bns_[i]->training;
     for (size_t i = 0; i < net_refs_.size(); ++i) {
       nn::ParamRef<T>& from = net_refs_[i];
       nn::ParamRef<T>& to = copy_refs_[i];
@@ -60,18 +60,17 @@ class NetworkReplica {
     return *copy_;
   }
 
-  /// After the copy's forward calls: `net`'s BatchNorm statistics with the copy's folded in.
+  /// After the copy's forward calls: `net`'s BatchNorm statistics with the copy's folded in
+  /// (`net` as given to the last `prepare`, whose lists of layers this uses).
   void fold_statistics(Net& net) {
-    std::vector<nn::BatchNorm2d<T>*> own, copied;
-    batchnorms(net, own);
-    batchnorms(*copy_, copied);
-    for (size_t i = 0; i < own.size(); ++i) own[i]->fold_running_stats(*copied[i]);
+    check(&net == source_, "NetworkReplica: fold_statistics of another network than prepare's");
+    for (size_t i = 0; i < net_bns_.size(); ++i) net_bns_[i]->fold_running_stats(*copy_bns_[i]);
   }
 
-  /// After the copy's backward calls: `net`'s gradients += the copy's, and the copy's ← 0.
+  /// After the copy's backward calls: `net`'s gradients += the copy's, and the copy's ← 0
+  /// (`net` as given to the last `prepare`, whose lists of tensors this uses).
   void add_gradients(Net& net) {
-    refs(net, net_refs_);
-    refs(*copy_, copy_refs_);
+    check(&net == source_, "NetworkReplica: add_gradients of another network than prepare's");
     for (size_t i = 0; i < net_refs_.size(); ++i) {
       T* to = net_refs_[i].grad;
       T* from = copy_refs_[i].grad;
@@ -91,6 +90,10 @@ class NetworkReplica {
   void release() {
     copy_.reset();
     source_ = nullptr;
+    net_refs_.clear();
+    copy_refs_.clear();
+    net_bns_.clear();
+    copy_bns_.clear();
   }
 
  private:
@@ -111,7 +114,9 @@ class NetworkReplica {
 
   std::unique_ptr<Net> copy_;
   const Net* source_ = nullptr;
+  // the tensors and BatchNorm layers of source_ and of the copy, listed by the last prepare
   std::vector<nn::ParamRef<T>> net_refs_, copy_refs_;
+  std::vector<nn::BatchNorm2d<T>*> net_bns_, copy_bns_;
 };
 
 }  // namespace train

@@ -121,9 +121,11 @@ class TrainStep {
     DepthNetwork& depth = depth_network(model);
     split_ = concurrent_networks &&
              in.tgt->dimension(0) * in.tgt->dimension(2) * in.tgt->dimension(3) >= split_min_pixels;
-    DepthNetwork& depth_copy = split_ ? depth_copy_.prepare(depth) : depth;
-    nn::PoseNet<T>& pose_copy = split_ ? pose_copy_.prepare(model.pose) : model.pose;
-    auto depth_forward = [&](size_t f, DepthNetwork& net) {
+    if (split_) {
+      depth_copy_.prepare(depth);
+      pose_copy_.prepare(model.pose);
+    }
+    auto depth_forward = [&](size_t f, DepthNetwork& net, int) {
       Frame& fr = frames_[f];
       if constexpr (kVit)
         net.forward(*fr.features, fr.img->dimension(2), fr.img->dimension(3), fr.cache);
@@ -139,17 +141,7 @@ class TrainStep {
       nn::concat_channels_forward(a, b, p.input);
       net.forward(p.input, p.cache);
     };
-    both(
-        [&] {
-          for (size_t f = 0; f < F; ++f)
-            if (!on_copy_frame(f)) depth_forward(f, depth);
-          if (split_) pose_forward(pairs_.size() - 1, pose_copy);
-        },
-        [&] {
-          if (split_) depth_forward(F - 1, depth_copy);
-          for (size_t i = 0; i < pairs_.size(); ++i)
-            if (!on_copy_pair(i)) pose_forward(i, model.pose);
-        });
+    run_calls(model, depth_forward, pose_forward);
     if (split_) {
       depth_copy_.fold_statistics(depth);
       pose_copy_.fold_statistics(model.pose);
@@ -193,10 +185,9 @@ class TrainStep {
   /// parameter gradients (accumulated over the DepthNet's frames and the PoseNet's pairs).
   void networks_backward(Model& model) {
     const bool with_sigma = objective_.config().uses_sigma();
-    DepthNetwork& depth = depth_network(model);
-    const size_t F = frames_.size();
-    auto depth_backward = [&](size_t f, DepthNetwork& net, Tensor4<T>& d_out) {
+    auto depth_backward = [&](size_t f, DepthNetwork& net, int thread) {
       Frame& fr = frames_[f];
+      Tensor4<T>& d_out = d_out_[thread];
       resize_zero(d_out, dims_of(output(fr.cache)));
       if (with_sigma && sigma_grad_scale != 1.0) {
         T* ds = fr.d_sigma.data();
@@ -212,19 +203,9 @@ class TrainStep {
       Pair& p = pairs_[i];
       net.backward(p.input, p.d_pose, nullptr, p.cache);
     };
-    both(
-        [&] {
-          for (size_t f = 0; f < F; ++f)
-            if (!on_copy_frame(f)) depth_backward(f, depth, d_out_[0]);
-          if (split_) pose_backward(pairs_.size() - 1, pose_copy_.copy());
-        },
-        [&] {
-          if (split_) depth_backward(F - 1, depth_copy_.copy(), d_out_[1]);
-          for (size_t i = 0; i < pairs_.size(); ++i)
-            if (!on_copy_pair(i)) pose_backward(i, model.pose);
-        });
+    run_calls(model, depth_backward, pose_backward);
     if (split_) {
-      depth_copy_.add_gradients(depth);
+      depth_copy_.add_gradients(depth_network(model));
       pose_copy_.add_gradients(model.pose);
     }
   }
@@ -280,9 +261,24 @@ class TrainStep {
     else
       return m.depth;
   }
-  // The fixed rule of the header: the last frame and the last pair run on the copies.
-  bool on_copy_frame(size_t f) const { return split_ && f + 1 == frames_.size(); }
-  bool on_copy_pair(size_t i) const { return split_ && i + 1 == pairs_.size(); }
+  // The fixed rule of the header, for forward and backward alike: depth_call(f, net, thread) for
+  // every frame and pose_call(i, net) for every pair, each on the network (or, split, the copy)
+  // and the thread (0 or 1) the rule gives it; without the split the DepthNet calls on thread 0
+  // and the PoseNet calls on thread 1.
+  template <typename DepthCall, typename PoseCall>
+  void run_calls(Model& model, DepthCall&& depth_call, PoseCall&& pose_call) {
+    DepthNetwork& depth = depth_network(model);
+    const size_t F = frames_.size(), P = pairs_.size();
+    both(
+        [&] {
+          for (size_t f = 0; f + (split_ ? 1 : 0) < F; ++f) depth_call(f, depth, 0);
+          if (split_) pose_call(P - 1, pose_copy_.copy());
+        },
+        [&] {
+          if (split_) depth_call(F - 1, depth_copy_.copy(), 1);
+          for (size_t i = 0; i + (split_ ? 1 : 0) < P; ++i) pose_call(i, model.pose);
+        });
+  }
 
   static const Tensor4<T>& output(const nn::DepthNetCache<T>& c) { return c.output(0); }
   static const Tensor4<T>& output(const nn::DptCache<T>& c) { return c.out; }
@@ -304,7 +300,7 @@ class TrainStep {
   NetworkReplica<T, DepthNetwork> depth_copy_;
   NetworkReplica<T, nn::PoseNet<T>> pose_copy_;
   bool split_ = false;  // this step's calls shared with the copies (concurrent_networks when it began)
-  Tensor4<T> d_out_[2];  // [B,2,H,W], d of head 0 of the DepthNet and of its copy
+  Tensor4<T> d_out_[2];  // [B,2,H,W], d of head 0 for the DepthNet calls on thread 0 and on thread 1
 };
 
 }  // namespace train
