@@ -125,7 +125,10 @@ void report(const std::string& name, long batch, long width, long height, int th
   j["max_ms"] = std::round(ms.back() * 1000) / 1000;
   for (const auto& e : extra.items()) j[e.key()] = e.value();
   const nn::ConvAlgorithm conv = nn::default_conv_algorithm();
-  j["conv"] = conv == nn::ConvAlgorithm::im2col ? "im2col" : conv == nn::ConvAlgorithm::winograd ? "winograd" : "auto";
+  j["conv"] = conv == nn::ConvAlgorithm::im2col      ? "im2col"
+              : conv == nn::ConvAlgorithm::winograd  ? "winograd"
+              : conv == nn::ConvAlgorithm::winograd4 ? "winograd4"
+                                                     : "auto";
 #ifdef EIGEN_USE_BLAS
   j["blas"] = true;
 #else
@@ -449,6 +452,7 @@ int conv(int argc, char** argv) {
   extra["out"] = Co;
   extra["reflect"] = reflect;
   extra["winograd"] = layer.uses_winograd(B, H, W);
+  extra["winograd_tile"] = layer.winograd_tile(B, H, W);
   report("conv", B, W, H, threads, ms, extra);
   return 0;
 }
@@ -457,12 +461,13 @@ int conv(int argc, char** argv) {
 void apply_conv_option(int& argc, char** argv) {
   for (int i = 2; i < argc; ++i) {
     if (std::string(argv[i]) != "--conv") continue;
-    if (i + 1 >= argc) fail("--conv expects auto, im2col or winograd");
+    if (i + 1 >= argc) fail("--conv expects auto, im2col, winograd or winograd4");
     const std::string v = argv[i + 1];
     if (v == "auto") nn::default_conv_algorithm() = nn::ConvAlgorithm::automatic;
     else if (v == "im2col") nn::default_conv_algorithm() = nn::ConvAlgorithm::im2col;
     else if (v == "winograd") nn::default_conv_algorithm() = nn::ConvAlgorithm::winograd;
-    else fail("--conv expects auto, im2col or winograd, not '", v, "'");
+    else if (v == "winograd4") nn::default_conv_algorithm() = nn::ConvAlgorithm::winograd4;
+    else fail("--conv expects auto, im2col, winograd or winograd4, not '", v, "'");
     for (int k = i; k + 2 < argc; ++k) argv[k] = argv[k + 2];
     argc -= 2;
     return;

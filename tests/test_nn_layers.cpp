@@ -223,10 +223,10 @@ TEST_CASE("Conv2d over chunks of the batch equals one item at a time", "[nn][con
 // The Winograd path against im2col (the oracle) on the shapes where tiles and padding meet:
 // odd and even sizes (tiles past the edge), sizes 1 and 2 (reflection replicates / reflects onto
 // the only other cell), chunks of one item and of the whole batch, with and without dx.
-TEST_CASE("Winograd F(2x2,3x3) equals im2col, forward and backward", "[nn][conv][winograd]") {
+TEST_CASE("Winograd F(2x2,3x3) and F(4x4,3x3) equal im2col, forward and backward", "[nn][conv][winograd]") {
   Rng rng(77);
   const std::vector<std::pair<Index, Index>> sizes = {{1, 1}, {1, 5}, {2, 2}, {2, 3}, {3, 1},
-                                                       {5, 4}, {4, 7}, {7, 6}, {8, 8}};
+                                                       {5, 4}, {4, 7}, {7, 6}, {8, 8}, {9, 10}, {6, 13}};
   for (auto mode : {nn::Padding::zeros, nn::Padding::reflect})
     for (const auto& hw : sizes)
       for (Index chunk : {1, 3}) {
@@ -238,11 +238,13 @@ TEST_CASE("Winograd F(2x2,3x3) equals im2col, forward and backward", "[nn][conv]
         fill_uniform(x, rng);
         fill_uniform(dy, rng);
         std::vector<std::vector<double>> runs;
-        for (auto algo : {nn::ConvAlgorithm::im2col, nn::ConvAlgorithm::winograd}) {
+        for (auto algo : {nn::ConvAlgorithm::im2col, nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4}) {
           conv.algorithm = algo;
-          REQUIRE(conv.uses_winograd(B, H, W) == (algo == nn::ConvAlgorithm::winograd));
+          REQUIRE(conv.winograd_tile(B, H, W) ==
+                  (algo == nn::ConvAlgorithm::winograd ? 2 : algo == nn::ConvAlgorithm::winograd4 ? 4 : 0));
           // chunks of `chunk` items on both paths
-          conv.chunk_scalars = chunk * std::max<Index>(27 * H * W, 16 * 5 * ((H + 1) / 2) * ((W + 1) / 2));
+          conv.chunk_scalars = chunk * std::max<Index>({27 * H * W, 16 * 5 * ((H + 1) / 2) * ((W + 1) / 2),
+                                                        36 * 5 * ((H + 3) / 4) * ((W + 3) / 4)});
           nn::zero_grad<double>(conv);
           nn::ConvScratch<double> scratch;
           Tensor4<double> y, dx(dims_of(x));
@@ -257,19 +259,23 @@ TEST_CASE("Winograd F(2x2,3x3) equals im2col, forward and backward", "[nn][conv]
           runs.push_back(out);
         }
         INFO("H " << H << " W " << W << " chunk " << chunk << (mode == nn::Padding::reflect ? " reflect" : " zeros"));
-        REQUIRE(runs[1].size() == runs[0].size());
-        double worst = 0;
-        for (size_t i = 0; i < runs[0].size(); ++i) worst = std::max(worst, std::abs(runs[1][i] - runs[0][i]));
-        CHECK(worst < 1e-12);
+        for (size_t r = 1; r < runs.size(); ++r) {
+          INFO("tile " << 2 * r);
+          REQUIRE(runs[r].size() == runs[0].size());
+          double worst = 0;
+          for (size_t i = 0; i < runs[0].size(); ++i) worst = std::max(worst, std::abs(runs[r][i] - runs[0][i]));
+          CHECK(worst < 1e-12);
+        }
       }
 }
 
 TEST_CASE("Winograd convolution gradients, zero and reflection padding", "[nn][conv][winograd]") {
   Rng rng(78);
+  for (auto algo : {nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4})
   for (auto mode : {nn::Padding::zeros, nn::Padding::reflect})
-    for (const auto& hw : std::vector<std::pair<Index, Index>>{{5, 6}, {2, 3}}) {
+    for (const auto& hw : std::vector<std::pair<Index, Index>>{{5, 6}, {2, 3}, {9, 6}}) {
       nn::Conv2d<double> conv(2, 3, 3, 1, 1, true, mode);
-      conv.algorithm = nn::ConvAlgorithm::winograd;
+      conv.algorithm = algo;
       fill_uniform(conv.weight.value, rng);
       fill_uniform(conv.bias.value, rng);
       Tensor4<double> x(2, 2, hw.first, hw.second);
@@ -279,7 +285,8 @@ TEST_CASE("Winograd convolution gradients, zero and reflection padding", "[nn][c
       GradCheckOptions opts = tight();
       opts.step = 1e-3;
       check_layer<nn::Conv2d<double>, nn::ConvScratch<double>>(
-          "winograd " + std::to_string(hw.first) + "x" + std::to_string(hw.second) +
+          std::string(algo == nn::ConvAlgorithm::winograd ? "winograd " : "winograd4 ") + std::to_string(hw.first) +
+              "x" + std::to_string(hw.second) +
               (mode == nn::Padding::reflect ? " reflect" : " zeros"),
           conv, x, opts);
     }
@@ -314,6 +321,8 @@ TEST_CASE("Winograd convolution gives the same bytes with 1 and 2 threads", "[nn
   Tensor4<float> x(3, 32, 21, 34), dy(3, 48, 21, 34);
   for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-1, 1));
   for (Index i = 0; i < dy.size(); ++i) dy.data()[i] = float(rng.uniform(-1, 1));
+  for (auto algo : {nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4}) {
+  conv.algorithm = algo;
   REQUIRE(conv.uses_winograd(3, 21, 34));
   std::vector<std::vector<float>> runs;
   const int saved = omp_get_max_threads();
@@ -334,6 +343,7 @@ TEST_CASE("Winograd convolution gives the same bytes with 1 and 2 threads", "[nn
   omp_set_num_threads(saved);
   REQUIRE(runs[0].size() == runs[1].size());
   CHECK(std::memcmp(runs[0].data(), runs[1].data(), runs[0].size() * sizeof(float)) == 0);
+  }
 }
 #endif
 

@@ -70,18 +70,14 @@ void relu_backward(const Tensor<T, R>& y, const Tensor<T, R>& dy, Tensor<T, R>& 
   expect_shape(dx, dims_of(y), "relu_backward: dx");
   const T *o = y.data(), *g = dy.data();
   T* d = dx.data();
-  detail::elementwise<T>(y.size(), [&](Index i) {
-    if (o[i] > T(0)) d[i] += g[i];
-  });
+  detail::elementwise<T>(y.size(), [&](Index i) { d[i] += o[i] > T(0) ? g[i] : T(0); });
 }
 /// dy ← dy·[y > 0] in place (the ReLU backward when dy is scratch owned by the caller).
 template <typename T, int R>
 void relu_mask_inplace(const Tensor<T, R>& y, Tensor<T, R>& dy) {
   const T* o = y.data();
   T* g = dy.data();
-  detail::elementwise<T>(y.size(), [&](Index i) {
-    if (!(o[i] > T(0))) g[i] = T(0);
-  });
+  detail::elementwise<T>(y.size(), [&](Index i) { g[i] = o[i] > T(0) ? g[i] : T(0); });  // a select: vectorises
 }
 
 template <typename T, int R>
@@ -109,9 +105,7 @@ template <typename T, int R>
 void elu_mask_inplace(const Tensor<T, R>& y, Tensor<T, R>& dy) {
   const T* o = y.data();
   T* g = dy.data();
-  detail::elementwise<T>(y.size(), [&](Index i) {
-    if (!(o[i] > T(0))) g[i] *= o[i] + T(1);
-  });
+  detail::elementwise<T>(y.size(), [&](Index i) { g[i] = o[i] > T(0) ? g[i] : g[i] * (o[i] + T(1)); });
 }
 
 template <typename T, int R>

@@ -36,6 +36,7 @@
 #include "coprou/nn/gemm.hpp"
 #include "coprou/nn/param.hpp"
 #include "coprou/nn/winograd.hpp"
+#include "coprou/nn/winograd_f4.hpp"
 
 namespace coprou {
 namespace nn {
@@ -48,9 +49,10 @@ enum class Padding { zeros, reflect };
 /// output pixels (B·H·W), im2col elsewhere. Below those the transforms (of the weights above all:
 /// 16·Cin·Cout values per call) cost more than the multiplications they save (bench/README.md,
 /// `coprou-bench conv`). The two agree to rounding (tests/test_nn_layers.cpp: 1e-12 in double).
-enum class ConvAlgorithm { automatic, im2col, winograd };
+enum class ConvAlgorithm { automatic, im2col, winograd, winograd4 };
 constexpr Index kWinogradMinChannels = 8;
 constexpr Index kWinogradMinPixels = 512;
+constexpr Index kWinograd4MinHeight = 8, kWinograd4MinWidth = 48;
 
 /// What `automatic` means for every Conv2d of the process (default: automatic itself, i.e. the
 /// rule above); coprou-bench's `--conv im2col` sets it to time the two against each other. Set it
@@ -137,15 +139,20 @@ class Conv2d {
   /// im2col or Winograd for this conv (see ConvAlgorithm); Winograd needs 3×3, stride 1, pad 1.
   ConvAlgorithm algorithm = ConvAlgorithm::automatic;
   bool winograd_applies() const { return kernel == 3 && stride == 1 && padding == 1; }
-  /// Whether a call on an input of B×H×W runs Winograd (the rule depends on shapes only).
-  bool uses_winograd(Index B, Index H, Index W) const {
-    if (!winograd_applies()) return false;
+  /// The Winograd tile a call on an input of B×H×W runs: 2 (F(2×2, 3×3)), 4 (F(4×4, 3×3)) or 0
+  /// (im2col). The rule depends on the shapes and the scalar type only.
+  int winograd_tile(Index B, Index H, Index W) const {
+    if (!winograd_applies()) return 0;
     ConvAlgorithm a = algorithm == ConvAlgorithm::automatic ? default_conv_algorithm() : algorithm;
-    if (a == ConvAlgorithm::automatic)
-      return in_channels >= kWinogradMinChannels && out_channels >= kWinogradMinChannels &&
-             B * H * W >= kWinogradMinPixels;
-    return a == ConvAlgorithm::winograd;
+    if (a == ConvAlgorithm::winograd) return 2;
+    if (a == ConvAlgorithm::winograd4) return 4;
+    if (a != ConvAlgorithm::automatic) return 0;
+    if (in_channels < kWinogradMinChannels || out_channels < kWinogradMinChannels || B * H * W < kWinogradMinPixels)
+      return 0;
+    return H >= kWinograd4MinHeight && W >= kWinograd4MinWidth ? 4 : 2;
   }
+  /// Whether a call on an input of B×H×W runs Winograd, of either tile.
+  bool uses_winograd(Index B, Index H, Index W) const { return winograd_tile(B, H, W) != 0; }
 
   /// Column entries a chunk of batch items may fill (at least one whole item is always taken);
   /// 4 Mi scalars by default. Results do not depend on it beyond float rounding.
@@ -167,7 +174,7 @@ class Conv2d {
           "Conv2d: reflection padding ", padding, " needs an input larger than ", H, "x", W);
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
     ensure_shape(y, {B, out_channels, Ho, Wo});
-    if (uses_winograd(B, H, W)) return forward_winograd(x, y, scratch);
+    if (const int tile = winograd_tile(B, H, W)) return forward_winograd(tile, x, y, scratch);
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     const Index n = chunk_items(B, K * P);
     for (Index b0 = 0; b0 < B; b0 += n) {
@@ -206,7 +213,7 @@ class Conv2d {
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
     expect_shape(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
     if (dx) expect_shape(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
-    if (uses_winograd(B, H, W)) return backward_winograd(x, dy, dx, scratch);
+    if (const int tile = winograd_tile(B, H, W)) return backward_winograd(tile, x, dy, dx, scratch);
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     MatMap<T> dWm(weight.grad.data(), out_channels, K);
     const Index n = chunk_items(B, K * P);
@@ -252,57 +259,88 @@ class Conv2d {
   }
 
  private:
-  // Winograd F(2×2, 3×3) over chunks of the batch (nn/winograd.hpp): U in the scratch's weight
-  // buffer, V in its column buffer, M in its output buffer.
-  Index winograd_chunk(Index B, Index H, Index W) const {
-    return chunk_items(B, winograd::kTaps * std::max(in_channels, out_channels) * winograd::Tiling(H, W).tiles());
+  // Winograd F(2×2, 3×3) or F(4×4, 3×3) over chunks of the batch (nn/winograd.hpp,
+  // nn/winograd_f4.hpp): U in the scratch's weight buffer, V in its column buffer, M in its
+  // output buffer. `tile` is 2 or 4; the two share everything but the transforms.
+  static int winograd_taps(int tile) { return tile == 4 ? winograd4::kTaps : winograd::kTaps; }
+  static Index winograd_tiles(int tile, Index H, Index W) {
+    return tile == 4 ? winograd4::Tiling(H, W).tiles() : winograd::Tiling(H, W).tiles();
+  }
+  Index winograd_chunk(int tile, Index B, Index H, Index W) const {
+    return chunk_items(B, winograd_taps(tile) * std::max(in_channels, out_channels) * winograd_tiles(tile, H, W));
   }
 
-  void forward_winograd(const Tensor4<T>& x, Tensor4<T>& y, ConvScratch<T>& scratch) const {
+  void forward_winograd(int tile, const Tensor4<T>& x, Tensor4<T>& y, ConvScratch<T>& scratch) const {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3), Ci = in_channels, Co = out_channels;
-    const Index Tt = winograd::Tiling(H, W).tiles(), n = winograd_chunk(B, H, W);
-    const bool reflect = pad_mode == Padding::reflect;
-    T* U = scratch.winograd_u(winograd::kTaps * Co * Ci);
-    winograd::transform_weights(weight.value.data(), Co, Ci, U);
+    const Index taps = winograd_taps(tile), Tt = winograd_tiles(tile, H, W), n = winograd_chunk(tile, B, H, W);
+    const bool reflect = pad_mode == Padding::reflect, f4 = tile == 4;
+    const T* b = has_bias ? bias.value.data() : nullptr;
+    T* U = scratch.winograd_u(taps * Co * Ci);
+    if (f4)
+      winograd4::transform_weights(weight.value.data(), Co, Ci, U);
+    else
+      winograd::transform_weights(weight.value.data(), Co, Ci, U);
     for (Index b0 = 0; b0 < B; b0 += n) {
       const Index m = std::min(n, B - b0), Ts = m * Tt;
-      T* V = scratch.matrix(winograd::kTaps * Ci, Ts).data();
-      T* M = scratch.output(winograd::kTaps * Co, Ts).data();
-      winograd::input_transform(x, b0, m, reflect, V);
-      parallel_for(winograd::kTaps, [&](int64_t xi) {  // M[ξ] = U[ξ]·V[ξ]
+      T* V = scratch.matrix(taps * Ci, Ts).data();
+      T* M = scratch.output(taps * Co, Ts).data();
+      if (f4)
+        winograd4::input_transform(x, b0, m, reflect, V);
+      else
+        winograd::input_transform(x, b0, m, reflect, V);
+      parallel_for(taps, [&](int64_t xi) {  // M[ξ] = U[ξ]·V[ξ]
         gemm(false, Co, Ts, Ci, U + xi * Co * Ci, Ci, false, V + xi * Ci * Ts, Ts, false, M + xi * Co * Ts, Ts);
       });
-      winograd::output_transform(M, b0, m, has_bias ? bias.value.data() : nullptr, y);
+      if (f4)
+        winograd4::output_transform(M, b0, m, b, y);
+      else
+        winograd::output_transform(M, b0, m, b, y);
     }
   }
 
-  void backward_winograd(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, ConvScratch<T>& scratch) {
+  void backward_winograd(int tile, const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx,
+                         ConvScratch<T>& scratch) {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3), Ci = in_channels, Co = out_channels;
-    const Index Tt = winograd::Tiling(H, W).tiles(), n = winograd_chunk(B, H, W), P = H * W;
-    const bool reflect = pad_mode == Padding::reflect;
+    const Index taps = winograd_taps(tile), Tt = winograd_tiles(tile, H, W), n = winograd_chunk(tile, B, H, W);
+    const Index P = H * W;
+    const bool reflect = pad_mode == Padding::reflect, f4 = tile == 4;
     if (has_bias)
       for (Index o = 0; o < Co; ++o)
         for (Index b = 0; b < B; ++b)
           bias.grad(o) += Eigen::Map<const Eigen::Matrix<T, Eigen::Dynamic, 1>>(dy.data() + (b * Co + o) * P, P).sum();
-    T* U = scratch.winograd_u(winograd::kTaps * Co * Ci);
-    T* dU = scratch.winograd_du(winograd::kTaps * Co * Ci);
-    winograd::transform_weights(weight.value.data(), Co, Ci, U);
-    std::fill_n(dU, winograd::kTaps * Co * Ci, T(0));
+    T* U = scratch.winograd_u(taps * Co * Ci);
+    T* dU = scratch.winograd_du(taps * Co * Ci);
+    if (f4)
+      winograd4::transform_weights(weight.value.data(), Co, Ci, U);
+    else
+      winograd::transform_weights(weight.value.data(), Co, Ci, U);
+    std::fill_n(dU, taps * Co * Ci, T(0));
     for (Index b0 = 0; b0 < B; b0 += n) {
       const Index m = std::min(n, B - b0), Ts = m * Tt;
-      T* V = scratch.matrix(winograd::kTaps * Ci, Ts).data();
-      T* dM = scratch.output(winograd::kTaps * Co, Ts).data();
-      winograd::output_adjoint(dy, b0, m, dM);
-      winograd::input_transform(x, b0, m, reflect, V);
-      parallel_for(winograd::kTaps, [&](int64_t xi) {
+      T* V = scratch.matrix(taps * Ci, Ts).data();
+      T* dM = scratch.output(taps * Co, Ts).data();
+      if (f4) {
+        winograd4::output_adjoint(dy, b0, m, dM);
+        winograd4::input_transform(x, b0, m, reflect, V);
+      } else {
+        winograd::output_adjoint(dy, b0, m, dM);
+        winograd::input_transform(x, b0, m, reflect, V);
+      }
+      parallel_for(taps, [&](int64_t xi) {
         const T* dMx = dM + xi * Co * Ts;
         T* Vx = V + xi * Ci * Ts;
         gemm(true, Co, Ci, Ts, dMx, Ts, false, Vx, Ts, true, dU + xi * Co * Ci, Ci);  // dU[ξ] += dM[ξ]·V[ξ]ᵀ
         if (dx) gemm(false, Ci, Ts, Co, U + xi * Co * Ci, Ci, true, dMx, Ts, false, Vx, Ts);  // V spent: dV = Uᵀ·dM
       });
-      if (dx) winograd::input_adjoint_add(V, b0, m, reflect, *dx);
+      if (dx && f4)
+        winograd4::input_adjoint_add(V, b0, m, reflect, *dx);
+      else if (dx)
+        winograd::input_adjoint_add(V, b0, m, reflect, *dx);
     }
-    winograd::weight_gradient_add(dU, Co, Ci, weight.grad.data());
+    if (f4)
+      winograd4::weight_gradient_add(dU, Co, Ci, weight.grad.data());
+    else
+      winograd::weight_gradient_add(dU, Co, Ci, weight.grad.data());
   }
 
   // Source index of a padded coordinate, or −1 for a zero-padded cell.
