@@ -295,6 +295,12 @@ TEST_CASE("Winograd convolution gradients, zero and reflection padding", "[nn][c
 TEST_CASE("automatic picks Winograd only for 3x3 stride 1 pad 1 with enough channels and pixels", "[nn][conv][winograd]") {
   CHECK(nn::Conv2d<float>(64, 64, 3, 1, 1).uses_winograd(4, 32, 104));
   CHECK(nn::Conv2d<float>(16, 16, 3, 1, 1, true, nn::Padding::reflect).uses_winograd(1, 32, 16));
+  // F(4x4) from 8 rows and 48 columns on, F(2x2) below
+  CHECK(nn::Conv2d<float>(64, 64, 3, 1, 1).winograd_tile(4, 32, 104) == 4);
+  CHECK(nn::Conv2d<float>(64, 64, 3, 1, 1).winograd_tile(4, 8, 48) == 4);
+  CHECK(nn::Conv2d<float>(256, 256, 3, 1, 1).winograd_tile(4, 8, 26) == 2);
+  CHECK(nn::Conv2d<float>(64, 64, 3, 1, 1).winograd_tile(4, 7, 104) == 2);
+  CHECK(nn::Conv2d<float>(16, 16, 3, 1, 1, true, nn::Padding::reflect).winograd_tile(1, 32, 16) == 2);
   CHECK_FALSE(nn::Conv2d<float>(16, 16, 3, 1, 1).uses_winograd(1, 31, 16));  // 496 pixels
   CHECK_FALSE(nn::Conv2d<float>(512, 512, 3, 1, 1).uses_winograd(4, 4, 13));
   CHECK_FALSE(nn::Conv2d<float>(16, 2, 3, 1, 1, true, nn::Padding::reflect).uses_winograd(4, 128, 416));
@@ -306,6 +312,9 @@ TEST_CASE("automatic picks Winograd only for 3x3 stride 1 pad 1 with enough chan
   CHECK_FALSE(forced.uses_winograd(4, 32, 104));
   forced.algorithm = nn::ConvAlgorithm::winograd;
   CHECK(forced.uses_winograd(1, 2, 2));
+  CHECK(forced.winograd_tile(4, 32, 104) == 2);
+  forced.algorithm = nn::ConvAlgorithm::winograd4;
+  CHECK(forced.winograd_tile(1, 2, 2) == 4);
   nn::default_conv_algorithm() = nn::ConvAlgorithm::im2col;
   CHECK_FALSE(nn::Conv2d<float>(64, 64, 3, 1, 1).uses_winograd(4, 32, 104));
   nn::default_conv_algorithm() = nn::ConvAlgorithm::automatic;

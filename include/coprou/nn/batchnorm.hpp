@@ -23,6 +23,25 @@
 namespace coprou {
 namespace nn {
 
+namespace detail {
+/// Eight partial sums in double, value i going to sum i mod 8 (of its call), added up in a fixed
+/// tree: a fixed order, independent of the thread count, that vectorises (a single double sum
+/// is one dependent add per value, latency-bound: BatchNorm was ~6 % of a PoseNet step so).
+struct Lanes {
+  double a[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  double total() const { return ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7])); }
+};
+/// lanes.a[i mod 8] += f(i) for i in [0, n).
+template <typename F>
+inline void lane_sums(Index n, Lanes& lanes, F&& f) {
+  double* a = lanes.a;
+  Index i = 0;
+  for (; i + 8 <= n; i += 8)
+    for (int k = 0; k < 8; ++k) a[k] += f(i + k);
+  for (int k = 0; i < n; ++i, ++k) a[k] += f(i);
+}
+}  // namespace detail
+
 /// One BatchNorm2d call: the per-channel mean and 1/sqrt(var + ε) it normalised with (batch
 /// statistics in training, running ones in evaluation).
 template <typename T>
@@ -93,18 +112,17 @@ class BatchNorm2d {
       T mean, inv;
       if (training) {
         // Two passes in double: the mean, then the centred second moment.
-        double s = 0;
+        detail::Lanes s, v;
         for (Index b = 0; b < B; ++b) {
           const T* p = x.data() + (b * C + c) * HW;
-          for (Index i = 0; i < HW; ++i) s += p[i];
+          detail::lane_sums(HW, s, [p](Index i) { return double(p[i]); });
         }
-        const double mu = s / N;
-        double v = 0;
+        const double mu = s.total() / N;
         for (Index b = 0; b < B; ++b) {
           const T* p = x.data() + (b * C + c) * HW;
-          for (Index i = 0; i < HW; ++i) v += (p[i] - mu) * (p[i] - mu);
+          detail::lane_sums(HW, v, [p, mu](Index i) { return (p[i] - mu) * (p[i] - mu); });
         }
-        const double var = v / N;
+        const double var = v.total() / N;
         mean = T(mu);
         inv = T(1.0 / std::sqrt(var + eps));
         running_mean(c) = T((1 - momentum) * running_mean(c) + momentum * mu);
@@ -125,25 +143,28 @@ class BatchNorm2d {
     if (training) ++num_batches_tracked;
   }
 
-  // x: the forward's input, dy [B,C,H,W]; accumulates into γ/β gradients and (if dx) dx.
-  void backward(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, const BatchNormCache<T>& cache) {
+  // x: the forward's input, dy [B,C,H,W]; accumulates into γ/β gradients and (if dx) dx. With
+  // `dx_add` false dx is overwritten instead (resized to x's shape if it differs): the gradient of
+  // a caller that would otherwise zero dx first.
+  void backward(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, const BatchNormCache<T>& cache,
+                bool dx_add = true) {
     expect_shape(x, cache.input_dims, "BatchNorm2d backward: x");
     expect_shape(dy, cache.input_dims, "BatchNorm2d backward: dy");
+    if (dx && !dx_add) ensure_shape(*dx, cache.input_dims);
     if (dx) expect_shape(*dx, cache.input_dims, "BatchNorm2d backward: dx");
     const Index B = dy.dimension(0), C = dy.dimension(1), HW = dy.dimension(2) * dy.dimension(3);
     const Index N = B * HW;
     parallel_items(C, dy.size(), [&](int64_t c) {
       const T mean = cache.mean(c), inv = cache.inv_std(c);
-      double sum_dy = 0, sum_dy_xhat = 0;
+      detail::Lanes s_dy, s_dyx;
       for (Index b = 0; b < B; ++b) {
         const T* g = dy.data() + (b * C + c) * HW;
         const T* p = x.data() + (b * C + c) * HW;
-        for (Index i = 0; i < HW; ++i) {
-          const T xh = (p[i] - mean) * inv;  // x̂ exactly as forward computed it
-          sum_dy += g[i];
-          sum_dy_xhat += g[i] * xh;
-        }
+        detail::lane_sums(HW, s_dy, [g](Index i) { return double(g[i]); });
+        // x̂ exactly as forward computed it
+        detail::lane_sums(HW, s_dyx, [g, p, mean, inv](Index i) { return double(g[i] * ((p[i] - mean) * inv)); });
       }
+      const double sum_dy = s_dy.total(), sum_dy_xhat = s_dyx.total();
       weight.grad(c) += T(sum_dy_xhat);
       bias.grad(c) += T(sum_dy);
       if (!dx) return;
@@ -155,17 +176,21 @@ class BatchNorm2d {
           const T* g = dy.data() + (b * C + c) * HW;
           const T* p = x.data() + (b * C + c) * HW;
           T* d = dx->data() + (b * C + c) * HW;
-          for (Index i = 0; i < HW; ++i) {
-            const T xh = (p[i] - mean) * inv;
-            d[i] += scale * (T(N) * g[i] - mdy - xh * mdyx);
-          }
+          auto value = [&](Index i) { return scale * (T(N) * g[i] - mdy - ((p[i] - mean) * inv) * mdyx); };
+          if (dx_add)
+            for (Index i = 0; i < HW; ++i) d[i] += value(i);
+          else
+            for (Index i = 0; i < HW; ++i) d[i] = value(i);
         }
       } else {
         const T a = gamma * inv;
         for (Index b = 0; b < B; ++b) {
           const T* g = dy.data() + (b * C + c) * HW;
           T* d = dx->data() + (b * C + c) * HW;
-          for (Index i = 0; i < HW; ++i) d[i] += a * g[i];
+          if (dx_add)
+            for (Index i = 0; i < HW; ++i) d[i] += a * g[i];
+          else
+            for (Index i = 0; i < HW; ++i) d[i] = a * g[i];
         }
       }
     });

@@ -1,6 +1,7 @@
 // Conv2d. The 3×3 stride-1 pad-1 convolutions with enough channels and pixels run Winograd
-// F(2×2, 3×3) (nn/winograd.hpp: 2.25× fewer multiplications, its 16 GEMMs split over the
-// threads, results independent of the thread count); every other shape, and any conv whose
+// F(4×4, 3×3) (nn/winograd_f4.hpp: 4× fewer multiplications) on inputs at least 8×48, else
+// F(2×2, 3×3) (nn/winograd.hpp: 2.25×), their GEMMs split over the threads, results
+// independent of the thread count; every other shape, and any conv whose
 // `algorithm` says so, runs im2col + GEMM (Eigen::Map over the row-major buffers), over chunks
 // of the batch:
 //   forward:  cols = im2col(x_b0 … x_b1)  // [Cin·k·k, n·Ho·Wo], item j in columns [j·P, (j+1)·P)
@@ -43,12 +44,15 @@ namespace nn {
 
 enum class Padding { zeros, reflect };
 
-/// How a Conv2d computes: im2col + GEMM (every shape), Winograd F(2×2, 3×3) (3×3, stride 1,
-/// padding 1 only; nn/winograd.hpp), or `automatic`: Winograd where it applies, both channel
-/// counts are at least `kWinogradMinChannels` and the call has at least `kWinogradMinPixels`
-/// output pixels (B·H·W), im2col elsewhere. Below those the transforms (of the weights above all:
-/// 16·Cin·Cout values per call) cost more than the multiplications they save (bench/README.md,
-/// `coprou-bench conv`). The two agree to rounding (tests/test_nn_layers.cpp: 1e-12 in double).
+/// How a Conv2d computes: im2col + GEMM (every shape), Winograd F(2×2, 3×3) or F(4×4, 3×3)
+/// (3×3, stride 1, padding 1 only; nn/winograd.hpp, nn/winograd_f4.hpp), or `automatic`:
+/// Winograd where it applies, both channel counts are at least `kWinogradMinChannels` and the
+/// call has at least `kWinogradMinPixels` output pixels (B·H·W), im2col elsewhere; F(4×4) when
+/// the input is at least kWinograd4MinHeight × kWinograd4MinWidth, F(2×2) below (F(4×4)'s rows
+/// of ⌈W/4⌉ tiles are then too short for its vector loops). Below those the transforms (of the
+/// weights above all: 16 or 36·Cin·Cout values per call) cost more than the multiplications
+/// they save (bench/README.md, `coprou-bench conv`). All agree to rounding
+/// (tests/test_nn_layers.cpp: 1e-12 in double).
 enum class ConvAlgorithm { automatic, im2col, winograd, winograd4 };
 constexpr Index kWinogradMinChannels = 8;
 constexpr Index kWinogradMinPixels = 512;

@@ -114,17 +114,14 @@ class BasicBlock {
     const T *o = c.out.data(), *g = d_out.data();
     T* ds = w.d_sum.data();
     detail::elementwise<T>(c.out.size(), [&](Index i) { ds[i] = o[i] > T(0) ? g[i] : T(0); });
-    resize_zero(w.d_pre, dims_of(c.t2));
-    bn2.backward(c.t2, w.d_sum, &w.d_pre, c.b2);
+    bn2.backward(c.t2, w.d_sum, &w.d_pre, c.b2, false);  // overwrites d_pre
     resize_zero(w.d_a1, dims_of(c.a1));
     conv2.backward(c.a1, w.d_pre, &w.d_a1, cols);
     relu_mask_inplace(c.a1, w.d_a1);
-    resize_zero(w.d_pre, dims_of(c.t1));
-    bn1.backward(c.t1, w.d_a1, &w.d_pre, c.b1);
+    bn1.backward(c.t1, w.d_a1, &w.d_pre, c.b1, false);
     conv1.backward(x, w.d_pre, dx, cols);
     if (has_downsample) {
-      resize_zero(w.d_pre, dims_of(c.td));
-      down_bn.backward(c.td, w.d_sum, &w.d_pre, c.bd);
+      down_bn.backward(c.td, w.d_sum, &w.d_pre, c.bd, false);
       down_conv.backward(x, w.d_pre, dx, cols);
     } else if (dx) {
       T* d = dx->data();
@@ -244,8 +241,7 @@ class ResNetEncoder {
     add_into(w.d_stem, d_features[0]);
     maxpool.backward(w.d_pool, w.d_stem, c.pool_cache);
     relu_mask_inplace(c.stem, w.d_stem);
-    resize_zero(w.d_conv1, dims_of(c.conv1_out));
-    bn1.backward(c.conv1_out, w.d_stem, &w.d_conv1, c.b1);
+    bn1.backward(c.conv1_out, w.d_stem, &w.d_conv1, c.b1, false);
     conv1.backward(x, w.d_conv1, dx, cols);
   }
 

@@ -240,17 +240,22 @@ void concat_channels_forward(const Tensor4<T>& a, const Tensor4<T>& b, Tensor4<T
   }
 }
 
-/// Accumulates the two channel blocks of dy into da and (if given) db.
+/// Accumulates the two channel blocks of dy into da and (if given) db; with `da_add` false, da
+/// is overwritten instead (resized to [B, Ca, H, W] if it differs).
 template <typename T>
 void concat_channels_backward(const Tensor4<T>& dy, typename same_type<Tensor4<T>*>::type da,
-                              typename same_type<Tensor4<T>*>::type db, Index Ca) {
+                              typename same_type<Tensor4<T>*>::type db, Index Ca, bool da_add = true) {
   const Index B = dy.dimension(0), C = dy.dimension(1), HW = dy.dimension(2) * dy.dimension(3);
   const Index Cb = C - Ca;
+  if (da && !da_add) ensure_shape(*da, {B, Ca, dy.dimension(2), dy.dimension(3)});
   for (Index n = 0; n < B; ++n) {
     if (da) {
       const T* g = dy.data() + n * C * HW;
       T* d = da->data() + n * Ca * HW;
-      for (Index i = 0; i < Ca * HW; ++i) d[i] += g[i];
+      if (da_add)
+        for (Index i = 0; i < Ca * HW; ++i) d[i] += g[i];
+      else
+        std::copy_n(g, Ca * HW, d);
     }
     if (db) {
       const T* g = dy.data() + (n * C + Ca) * HW;
