@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstring>
 #include <functional>
+#include <limits>
 #include <numeric>
 #include <vector>
 
@@ -266,6 +267,40 @@ TEST_CASE("Winograd F(2x2,3x3) and F(4x4,3x3) equal im2col, forward and backward
           for (size_t i = 0; i < runs[0].size(); ++i) worst = std::max(worst, std::abs(runs[r][i] - runs[0][i]));
           CHECK(worst < 1e-12);
         }
+      }
+}
+
+// backward(..., dx_add = false) overwrites dx: every value is the one added into a zeroed dx, to
+// rounding (with reflection a border cell sums its terms in another order), and dx starts as NaN,
+// so a value left unwritten fails; on every path and padding, odd sizes too.
+TEST_CASE("Conv2d backward overwrites dx when asked, on every path", "[nn][conv][winograd]") {
+  Rng rng(80);
+  for (auto algo : {nn::ConvAlgorithm::im2col, nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4})
+    for (auto mode : {nn::Padding::zeros, nn::Padding::reflect})
+      for (const auto& hw : std::vector<std::pair<Index, Index>>{{1, 1}, {3, 5}, {9, 10}, {6, 13}}) {
+        const Index B = 2, H = hw.first, W = hw.second;
+        nn::Conv2d<double> conv(3, 4, 3, 1, 1, true, mode);
+        conv.algorithm = algo;
+        fill_uniform(conv.weight.value, rng);
+        Tensor4<double> x(B, 3, H, W), dy(B, 4, H, W);
+        fill_uniform(x, rng);
+        fill_uniform(dy, rng);
+        nn::ConvScratch<double> scratch;
+        Tensor4<double> added(dims_of(x)), written(dims_of(x));
+        added.setZero();
+        written.setConstant(std::numeric_limits<double>::quiet_NaN());
+        conv.backward(x, dy, &added, scratch);
+        conv.backward(x, dy, &written, scratch, false);
+        Tensor4<double> resized;  // a wrong shape is resized
+        conv.backward(x, dy, &resized, scratch, false);
+        INFO("H " << H << " W " << W << " tile " << conv.winograd_tile(B, H, W)
+                  << (mode == nn::Padding::reflect ? " reflect" : " zeros"));
+        REQUIRE(resized.size() == added.size());
+        Index differ = 0;
+        for (Index i = 0; i < added.size(); ++i)
+          differ += !(std::abs(written.data()[i] - added.data()[i]) <= 1e-14) +
+                    !(std::abs(resized.data()[i] - added.data()[i]) <= 1e-14);
+        CHECK(differ == 0);
       }
 }
 

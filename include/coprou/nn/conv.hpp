@@ -211,13 +211,18 @@ class Conv2d {
     }
   }
 
-  // dy [B,Cout,Ho,Wo]; accumulates into weight.grad, bias.grad and (if dx) dx [B,Cin,H,W].
-  void backward(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, ConvScratch<T>& scratch) {
+  // dy [B,Cout,Ho,Wo]; accumulates into weight.grad, bias.grad and (if dx) dx [B,Cin,H,W]. With
+  // `dx_add` false dx is overwritten instead (resized if its shape differs): the Winograd paths
+  // write it directly, im2col zeroes it first.
+  void backward(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, ConvScratch<T>& scratch,
+                bool dx_add = true) {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3);
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
     expect_shape(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
+    if (dx && !dx_add) ensure_shape(*dx, {B, in_channels, H, W});
     if (dx) expect_shape(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
-    if (const int tile = winograd_tile(B, H, W)) return backward_winograd(tile, x, dy, dx, scratch);
+    if (const int tile = winograd_tile(B, H, W)) return backward_winograd(tile, x, dy, dx, dx_add, scratch);
+    if (dx && !dx_add) dx->setZero();
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     MatMap<T> dWm(weight.grad.data(), out_channels, K);
     const Index n = chunk_items(B, K * P);
@@ -302,7 +307,7 @@ class Conv2d {
     }
   }
 
-  void backward_winograd(int tile, const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx,
+  void backward_winograd(int tile, const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, bool dx_add,
                          ConvScratch<T>& scratch) {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3), Ci = in_channels, Co = out_channels;
     const Index taps = winograd_taps(tile), Tt = winograd_tiles(tile, H, W), n = winograd_chunk(tile, B, H, W);
@@ -337,9 +342,9 @@ class Conv2d {
         if (dx) gemm(false, Ci, Ts, Co, U + xi * Co * Ci, Ci, true, dMx, Ts, false, Vx, Ts);  // V spent: dV = Uᵀ·dM
       });
       if (dx && f4)
-        winograd4::input_adjoint_add(V, b0, m, reflect, *dx);
+        winograd4::input_adjoint_add(V, b0, m, reflect, *dx, dx_add);
       else if (dx)
-        winograd::input_adjoint_add(V, b0, m, reflect, *dx);
+        winograd::input_adjoint_add(V, b0, m, reflect, *dx, dx_add);
     }
     if (f4)
       winograd4::weight_gradient_add(dU, Co, Ci, weight.grad.data());

@@ -142,12 +142,10 @@ class DepthNet {
       elu_mask_inplace(L.x, S.d_x);  // d_x is complete: d(upconv1 output) in place
       const Index Cu = L.u.dimension(1);
       if (i > 0) {
-        resize_zero(S.d_cat, dims_of(L.cat));
-        upconv[i][1].backward(L.cat, S.d_x, &S.d_cat, cols_);
+        upconv[i][1].backward(L.cat, S.d_x, &S.d_cat, cols_, false);  // overwrites d_cat
         concat_channels_backward(S.d_cat, &S.d_up, &w.d_feat[i - 1], Cu, false);  // overwrites d_up
       } else {
-        resize_zero(S.d_up, {L.cat.dimension(0), Cu, L.cat.dimension(2), L.cat.dimension(3)});
-        upconv[i][1].backward(L.cat, S.d_x, &S.d_up, cols_);
+        upconv[i][1].backward(L.cat, S.d_x, &S.d_up, cols_, false);  // overwrites d_up
       }
       resize_zero(S.d_u, dims_of(L.u));
       upsample_nearest_to_backward(S.d_up, S.d_u, S.nearest);

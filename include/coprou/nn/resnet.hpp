@@ -115,8 +115,7 @@ class BasicBlock {
     T* ds = w.d_sum.data();
     detail::elementwise<T>(c.out.size(), [&](Index i) { ds[i] = o[i] > T(0) ? g[i] : T(0); });
     bn2.backward(c.t2, w.d_sum, &w.d_pre, c.b2, false);  // overwrites d_pre
-    resize_zero(w.d_a1, dims_of(c.a1));
-    conv2.backward(c.a1, w.d_pre, &w.d_a1, cols);
+    conv2.backward(c.a1, w.d_pre, &w.d_a1, cols, false);  // overwrites d_a1
     relu_mask_inplace(c.a1, w.d_a1);
     bn1.backward(c.t1, w.d_a1, &w.d_pre, c.b1, false);
     conv1.backward(x, w.d_pre, dx, cols);

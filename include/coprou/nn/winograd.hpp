@@ -134,6 +134,20 @@ inline void split_row(const T* src, Index W, Index E, bool reflect, T* ev, T* od
   for (Index t = no; t < E; ++t) od[t] = cell(2 * t);
 }
 
+/// Folds the PH rows of a padded plane's gradient into the H rows of dx: fold_row(py, add) for
+/// each. Adding: in row order. Overwriting: the rows inside (py = 1 … H, one per input row) set
+/// their row first, then the padding rows (reflected onto inside rows, or dropped) add.
+template <typename Fold>
+inline void fold_rows(Index PH, Index H, bool add, Fold&& fold_row) {
+  if (add) {
+    for (Index py = 0; py < PH; ++py) fold_row(py, true);
+    return;
+  }
+  for (Index py = 1; py <= H; ++py) fold_row(py, false);
+  for (Index py = 0; py < PH; ++py)
+    if (py < 1 || py > H) fold_row(py, true);
+}
+
 /// V for items b0 … b0+m−1 of x [B, C, H, W] (see the layout above).
 template <typename T>
 void input_transform(const Tensor4<T>& x, Index b0, Index m, bool reflect, T* V) {
@@ -273,9 +287,10 @@ void output_adjoint(const Tensor4<T>& dy, Index b0, Index m, T* dM) {
   });
 }
 
-/// dx[b0 + j] += the adjoint of input_transform applied to dV (same layout as V).
+/// dx[b0 + j] += the adjoint of input_transform applied to dV (same layout as V); with `add`
+/// false, dx[b0 + j] = it.
 template <typename T>
-void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>& dx) {
+void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>& dx, bool add = true) {
   const Index C = dx.dimension(1), H = dx.dimension(2), W = dx.dimension(3);
   const Tiling tl(H, W);
   const Index TX = tl.TX, TY = tl.TY, Tt = tl.tiles(), Ts = m * Tt, E = TX + 1, PH = 2 * TY + 2;
@@ -318,19 +333,25 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
       }
     }
     // fold the padded plane into dx: padded (py, q) is input (py − 1, q − 1)
-    for (Index py = 0; py < PH; ++py) {
+    auto fold_row = [&](Index py, bool add_row) {
       const Index sy = padded_source(py - 1, H, reflect);
-      if (sy < 0) continue;
+      if (sy < 0) return;
       T* dst = plane + sy * W;
       const T* ev = pad + py * 2 * E;
       const T* od = ev + E;
-      for (Index t = 1; 2 * t - 1 < W; ++t) dst[2 * t - 1] += ev[t];  // input columns 1, 3, …
-      for (Index t = 0; 2 * t < W; ++t) dst[2 * t] += od[t];          // input columns 0, 2, …
-      if (!reflect) continue;
+      if (add_row) {
+        for (Index t = 1; 2 * t - 1 < W; ++t) dst[2 * t - 1] += ev[t];  // input columns 1, 3, …
+        for (Index t = 0; 2 * t < W; ++t) dst[2 * t] += od[t];          // input columns 0, 2, …
+      } else {
+        for (Index t = 1; 2 * t - 1 < W; ++t) dst[2 * t - 1] = ev[t];
+        for (Index t = 0; 2 * t < W; ++t) dst[2 * t] = od[t];
+      }
+      if (!reflect) return;
       const Index left = padded_source(-1, W, true), right = padded_source(W, W, true);
       dst[left] += ev[0];                                      // input column −1: padded 0
       dst[right] += (W + 1) % 2 == 0 ? ev[(W + 1) / 2] : od[W / 2];  // input column W: padded W + 1
-    }
+    };
+    fold_rows(PH, H, add, fold_row);
   });
 }
 

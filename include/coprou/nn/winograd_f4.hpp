@@ -312,9 +312,10 @@ void output_adjoint(const Tensor4<T>& dy, Index b0, Index m, T* dM) {
   });
 }
 
-/// dx[b0 + j] += the adjoint of input_transform applied to dV (same layout as V).
+/// dx[b0 + j] += the adjoint of input_transform applied to dV (same layout as V); with `add`
+/// false, dx[b0 + j] = it.
 template <typename T>
-void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>& dx) {
+void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>& dx, bool add = true) {
   const Index C = dx.dimension(1), H = dx.dimension(2), W = dx.dimension(3);
   const Tiling tl(H, W);
   const Index TX = tl.TX, TY = tl.TY, Tt = tl.tiles(), Ts = m * Tt, E = TX + 1, R = 4 * E, PH = 4 * TY + 2;
@@ -355,18 +356,22 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
       }
     }
     // fold the padded plane into dx: padded (py, q) is input (py − 1, q − 1)
-    for (Index py = 0; py < PH; ++py) {
+    auto fold_row = [&](Index py, bool add_row) {
       const Index sy = winograd::padded_source(py - 1, H, reflect);
-      if (sy < 0) continue;
+      if (sy < 0) return;
       const T* ph = pad + py * R;
       for (int r = 0; r < 4; ++r)
         for (Index t = 0; t < E; ++t) row[4 * t + r] = ph[r * E + t];
       T* dst = plane + sy * W;
-      for (Index ix = 0; ix < W; ++ix) dst[ix] += row[ix + 1];
-      if (!reflect) continue;
+      if (add_row)
+        for (Index ix = 0; ix < W; ++ix) dst[ix] += row[ix + 1];
+      else
+        std::copy_n(row + 1, W, dst);
+      if (!reflect) return;
       dst[winograd::padded_source(-1, W, true)] += row[0];
       dst[winograd::padded_source(W, W, true)] += row[W + 1];
-    }
+    };
+    winograd::fold_rows(PH, H, add, fold_row);
   });
 }
 
