@@ -33,12 +33,14 @@ namespace winograd {
 
 constexpr int kTaps = 16;  // the 4×4 transform positions ξ = 4a + b
 
-/// Tiles of one item: ⌈H/2⌉ rows of ⌈W/2⌉.
-struct Tiling {
+/// Tiles of m×m outputs of one item: ⌈H/m⌉ rows of ⌈W/m⌉.
+template <int m>
+struct TilingOf {
   Index H = 0, W = 0, TY = 0, TX = 0;
-  Tiling(Index h, Index w) : H(h), W(w), TY((h + 1) / 2), TX((w + 1) / 2) {}
+  TilingOf(Index h, Index w) : H(h), W(w), TY((h + m - 1) / m), TX((w + m - 1) / m) {}
   Index tiles() const { return TY * TX; }
 };
+using Tiling = TilingOf<2>;
 
 /// U[ξ][o][c] = (G·w[o][c]·Gᵀ)[ξ] for w [Cout, Cin, 3, 3]. Vectorised over c: w[o] is first
 /// turned into 9 rows of Cin, and each U[ξ][o] row is written as one contiguous run (writing the

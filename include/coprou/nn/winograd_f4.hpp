@@ -30,11 +30,7 @@ namespace winograd4 {
 constexpr int kTaps = 36;  // the 6×6 transform positions ξ = 6a + b
 
 /// Tiles of one item: ⌈H/4⌉ rows of ⌈W/4⌉.
-struct Tiling {
-  Index H = 0, W = 0, TY = 0, TX = 0;
-  Tiling(Index h, Index w) : H(h), W(w), TY((h + 3) / 4), TX((w + 3) / 4) {}
-  Index tiles() const { return TY * TX; }
-};
+using Tiling = winograd::TilingOf<4>;
 
 // The 1-D transforms, each on 6 (or 4) values; all are applied elementwise to rows of values.
 // v = Bᵀ·d
