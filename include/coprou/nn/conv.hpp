@@ -144,7 +144,7 @@ class Conv2d {
   ConvAlgorithm algorithm = ConvAlgorithm::automatic;
   bool winograd_applies() const { return kernel == 3 && stride == 1 && padding == 1; }
   /// The Winograd tile a call on an input of B×H×W runs: 2 (F(2×2, 3×3)), 4 (F(4×4, 3×3)) or 0
-  /// (im2col). The rule depends on the shapes and the scalar type only.
+  /// (im2col). The rule depends on the shapes only (the same for float and double).
   int winograd_tile(Index B, Index H, Index W) const {
     if (!winograd_applies()) return 0;
     ConvAlgorithm a = algorithm == ConvAlgorithm::automatic ? default_conv_algorithm() : algorithm;

@@ -9,8 +9,9 @@
 // 36 products of Cin·Cout per 16 outputs instead of 16 per 4 (4× fewer multiplications than
 // im2col, against 2.25× for F(2×2)), and the transformed input is 2.25× the input, not 4×. The
 // price is rounding: float32 outputs differ from the direct sum by a few 1e-6 relative (F(2×2):
-// a few 1e-7), which is why nn::Conv2d's rule uses it for float only where its tests allow it
-// (see conv.hpp). Backward: the exact adjoint of each transform, as in nn/winograd.hpp.
+// a few 1e-7; the PoseNet parity check's float32 intermediates stay ≤ 2.6e-6 against its 1e-5).
+// nn::Conv2d's rule (conv.hpp) picks it by shape alone, for float and double alike. Backward:
+// the exact adjoint of each transform, as in nn/winograd.hpp.
 // Layout: as nn/winograd.hpp with 36 positions: V [36][Cin][m·TY·TX], M [36][Cout][m·TY·TX],
 // U [36][Cout][Cin], TY = ⌈H/4⌉, TX = ⌈W/4⌉. Each padded row is split once into its 4 column
 // phases (padded column 4t + r), so every tile's 6 columns are unit-stride loads over t.
