@@ -10,7 +10,12 @@
 // loss: one forward and one backward of the whole objective (two references, both directions,
 // smoothness; float), gradients to every depth, uncertainty and pose. With `--inputs DIR` the
 // inputs are the .npy files of DIR (the names of a parity `inputs/` folder, as `coprou loss` reads
-// them), cast to float, so bench/objective_torch.py can time the same inputs.
+// them), cast to float, so bench/objective_torch.py can time the same inputs. With `--phases 1`
+// the JSON object also has "phases": each phase's median ms (Objective::set_phase_times) and,
+// for the fused coprou-official objective, its bytes and flops (phase_table below).
+//   coprou-bench machine [--mib 256] [--n 2048] [--repeats 9] [--threads 2]
+// machine: the memory bandwidth (a triad and a read over arrays of that size) and Eigen's float
+// GEMM rate, what the roofline table of bench/README.md compares with.
 //   coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]
 //                           [--preset coprou-paper] [--scales 3] [--repeats 5] [--threads 2]
 // train-step: the trainer's whole step (train::TrainStep::run: DepthNet on the target and both
@@ -86,13 +91,17 @@ bool get_switch(const std::map<std::string, std::string>& m, const std::string& 
 }
 
 // Smooth images in the normalised range, shifted per frame: realistic masks and sample positions.
-void smooth_image(Tensor4<float>& t, Index B, Index H, Index W, double shift, Rng& rng) {
+// `scale` stretches the pattern (and the shift) by that factor: the loss bench passes W / 832, so
+// that every size sees the same scene (the warp's motion in pixels grows with W, as K does) and
+// keeps about the same share of pixels in the auto-mask; at 832 wide the images are unchanged.
+void smooth_image(Tensor4<float>& t, Index B, Index H, Index W, double shift, Rng& rng, double scale = 1.0) {
   t.resize(B, 3, H, W);
   for (Index b = 0; b < B; ++b)
     for (Index c = 0; c < 3; ++c)
       for (Index y = 0; y < H; ++y)
         for (Index x = 0; x < W; ++x)
-          t(b, c, y, x) = float(std::sin(0.11 * (x + shift) + c) * std::cos(0.07 * y) + 0.1 * rng.uniform(-1, 1));
+          t(b, c, y, x) = float(std::sin(0.11 * (x / scale + shift) + c) * std::cos(0.07 * (y / scale)) +
+                                0.1 * rng.uniform(-1, 1));
 }
 
 template <typename Fn>
@@ -187,9 +196,128 @@ int posenet_train(int argc, char** argv) {
   return 0;
 }
 
+double median_of(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  const size_t n = v.size();
+  return n == 0 ? 0.0 : n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+// The objective's phases (ObjectivePhaseTimes) for `loss --phases 1`: each phase's median ms and,
+// for the fused coprou-official objective at one scale (2 references, both directions: 4 pairwise
+// terms, 3 smoothness frames), the bytes it must move at least and the arithmetic it does, per
+// pixel of the batch (B·H·W), so that the JSON gives GB/s and GFLOP/s for the roofline table of
+// bench/README.md.
+//   bytes: every map the phase's interface reads or writes, once (4 B per float; a gradient it
+//     adds into counts as a read and a write); the scratch inside a phase is not counted.
+//   flops: additions, multiplications, divisions, square roots, logarithms and exponentials of the
+//     source's per-pixel loops, each counted as 1 (compares and selects not counted); counted by
+//     hand from loss/fused.hpp, loss/ssim.hpp and loss/smoothness.hpp, to about ±25 %.
+// The last entry, `objective`, is the whole timed run; its bytes are the function's floor: the
+// three images, depths and Σ read once and the six gradient maps written once.
+nlohmann::ordered_json phase_table(const LossConfig& cfg, const std::vector<ObjectivePhaseTimes>& runs,
+                                   double pixels, double total_ms) {
+  struct Phase {
+    const char* name;
+    double ObjectivePhaseTimes::*field;
+    double bytes_per_px, flops_per_px;
+  };
+  // per term: forward reads 10 maps (both images, both depths, both Σ) and writes 10 (ix, iy,
+  // valid, Z, the warped image, depth and Σ, the mask); ~343 flops (warp and 5 bilinear samples
+  // 117, SSIM windows and index of 3 channels 165, residuals, mask, geometry, σ_eff 36, NLL and
+  // sums 25). Backward reads 19 maps and writes its 4 own gradients; ~716 flops (the row state
+  // again 201, its adjoint with the SSIM moments 190, the windows' adjoints 51, 5 position
+  // gradients 84, 2 scatters 16, the warp backward 170). Smoothness per frame: forward 7 maps,
+  // ~24 flops; backward reads 4 maps and adds into one, ~15 flops. The sum: 4 terms × 4 maps,
+  // each read and added into the caller's.
+  const Phase table[] = {
+      {"terms_forward", &ObjectivePhaseTimes::terms_forward, 4 * 20 * 4.0, 4 * 343.0},
+      {"smoothness_forward", &ObjectivePhaseTimes::smoothness_forward, 3 * 7 * 4.0, 3 * 24.0},
+      {"terms_backward", &ObjectivePhaseTimes::terms_backward, 4 * 23 * 4.0, 4 * 716.0},
+      {"gradient_sum", &ObjectivePhaseTimes::gradient_sum, 4 * 4 * 12.0, 16.0},
+      {"smoothness_backward", &ObjectivePhaseTimes::smoothness_backward, 3 * 6 * 4.0, 3 * 15.0},
+  };
+  const bool modelled = cfg.preset == "coprou-official" && cfg.fused && cfg.scales == 1;
+  nlohmann::ordered_json out = nlohmann::ordered_json::object();
+  auto entry = [&](double ms, double bytes, double flops) {
+    nlohmann::ordered_json e{{"median_ms", std::round(ms * 1000) / 1000}};
+    if (modelled) {
+      e["mbytes"] = std::round(bytes / 1e4) / 100;
+      e["gbytes_per_s"] = std::round(bytes / (ms * 1e6) * 100) / 100;
+      e["gflop"] = std::round(flops / 1e7) / 100;
+      e["gflops_per_s"] = std::round(flops / (ms * 1e6) * 100) / 100;
+    }
+    return e;
+  };
+  for (const Phase& p : table) {
+    std::vector<double> v;
+    for (const ObjectivePhaseTimes& r : runs) v.push_back(r.*(p.field));
+    out[p.name] = entry(median_of(v), p.bytes_per_px * pixels, p.flops_per_px * pixels);
+  }
+  double flops = 0;
+  for (const Phase& p : table) flops += p.flops_per_px * pixels;
+  out["objective"] = entry(total_ms, (9 + 6 + 6) * 4.0 * pixels, flops);
+  if (!modelled) out["model"] = "none: bytes and flops are modelled for the fused coprou-official objective at 1 scale";
+  return out;
+}
+
+// machine: what the roofline table compares with — a STREAM-style triad a = b + s·c over float
+// arrays far larger than the caches (GB/s counting 12 bytes an element, the STREAM convention:
+// no write-allocate traffic), a read-only sum, and Eigen's float GEMM C = A·B (n×n, GFLOP/s =
+// 2n³/t), each the median of the repeats, with the given threads.
+int machine(int argc, char** argv) {
+  const auto a = parse(argc, argv, {"mib", "n", "repeats", "threads"});
+  const int threads = set_threads(get(a, "threads", 2));
+  const long mib = get(a, "mib", 256), n = get(a, "n", 2048);
+  const int repeats = static_cast<int>(get(a, "repeats", 9));
+  if (mib < 1 || n < 16 || repeats < 1) fail("machine: --mib ≥ 1, --n ≥ 16, --repeats ≥ 1");
+  const int64_t N = mib * (int64_t(1) << 20) / 4;
+  std::vector<float> x(static_cast<size_t>(N)), y(static_cast<size_t>(N)), z(static_cast<size_t>(N));
+  float* A = x.data();
+  const float *Bp = y.data(), *Cp = z.data();
+  parallel_range(N, [&](int64_t lo, int64_t hi) {  // first touch by the threads that use them
+    for (int64_t i = lo; i < hi; ++i) x[size_t(i)] = 0, y[size_t(i)] = 1, z[size_t(i)] = 2;
+  });
+  const auto triad = time_runs(1, repeats, [&] {
+    parallel_range(N, [&](int64_t lo, int64_t hi) {
+      for (int64_t i = lo; i < hi; ++i) A[i] = Bp[i] + 0.5f * Cp[i];
+    });
+  });
+  double sink = 0;
+  const auto read = time_runs(1, repeats, [&] {
+    std::vector<double> part(64, 0.0);
+    parallel_for(64, [&](int64_t t) {
+      const int64_t lo = N * t / 64, hi = N * (t + 1) / 64;
+      float acc[16] = {};
+      int64_t i = lo;
+      for (; i + 16 <= hi; i += 16)
+        for (int j = 0; j < 16; ++j) acc[j] += Bp[i + j];
+      for (; i < hi; ++i) acc[0] += Bp[i];
+      double s = 0;
+      for (float v : acc) s += v;
+      part[size_t(t)] = s;
+    });
+    for (double v : part) sink += v;
+  });
+  Eigen::MatrixXf ga = Eigen::MatrixXf::Random(n, n), gb = Eigen::MatrixXf::Random(n, n), gc(n, n);
+  const auto gemm = time_runs(1, repeats, [&] { gc.noalias() = ga * gb; });
+  const double t_triad = median_of(triad), t_read = median_of(read), t_gemm = median_of(gemm);
+  nlohmann::ordered_json j;
+  j["bench"] = "machine";
+  j["threads"] = threads;
+  j["array_mib"] = mib;
+  j["triad_gbytes_per_s"] = std::round(12.0 * double(N) / (t_triad * 1e6) * 10) / 10;
+  j["read_gbytes_per_s"] = std::round(4.0 * double(N) / (t_read * 1e6) * 10) / 10;
+  j["gemm_n"] = n;
+  j["gemm_gflops_per_s"] = std::round(2.0 * double(n) * double(n) * double(n) / (t_gemm * 1e6) * 10) / 10;
+  j["check"] = std::isfinite(sink + double(A[N - 1]) + double(gc(0, 0)));
+  std::cout << j.dump() << std::endl;
+  return 0;
+}
+
 int loss(int argc, char** argv) {
   const auto a =
-      parse(argc, argv, {"batch", "width", "height", "preset", "scales", "repeats", "threads", "inputs", "fused"});
+      parse(argc, argv, {"batch", "width", "height", "preset", "scales", "repeats", "threads", "inputs", "fused",
+                             "phases"});
   long B = get(a, "batch", 4), W = get(a, "width", 416), H = get(a, "height", 128);
   const int threads = set_threads(get(a, "threads", 2));
   LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-official");
@@ -225,12 +353,13 @@ int loss(int argc, char** argv) {
         for (Index y = 0; y < H; ++y)
           for (Index x = 0; x < W; ++x) t(b, 0, y, x) = float(lo + (hi - lo) * (double(y) / H) + 0.05 * rng.uniform());
     };
-    smooth_image(tgt, B, H, W, 0, rng);
+    const double scale = double(W) / 832.0;  // the same scene at every size
+    smooth_image(tgt, B, H, W, 0, rng, scale);
     map(depth, 30, 3);
     map(sigma, 0.2, 0.6);
     bench::intrinsics(K, B, H, W);
     for (int k = 0; k < 2; ++k) {
-      smooth_image(ref[k], B, H, W, k == 0 ? -2.0 : 2.0, rng);
+      smooth_image(ref[k], B, H, W, k == 0 ? -2.0 : 2.0, rng, scale);
       map(ref_depth[k], 30, 3);
       map(ref_sigma[k], 0.2, 0.6);
       for (Tensor2<float>* p : {&pose[k], &pose_inv[k]}) {
@@ -260,7 +389,12 @@ int loss(int argc, char** argv) {
     g.poses_inv.push_back(&d_pose_inv[k]);
   }
   Objective<float> objective(cfg);
+  const bool phases = a.count("phases") && get_switch(a, "phases");
+  ObjectivePhaseTimes times;
+  std::vector<ObjectivePhaseTimes> per_run;
+  if (phases) objective.set_phase_times(&times);
   const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
+    times = ObjectivePhaseTimes{};
     resize_zero(d_depth, dims_of(depth));
     resize_zero(d_sigma, dims_of(sigma));
     for (int k = 0; k < 2; ++k) {
@@ -271,9 +405,15 @@ int loss(int argc, char** argv) {
     }
     objective.forward(in);
     objective.backward(g);
+    per_run.push_back(times);
   });
+  nlohmann::ordered_json extra{{"fused", cfg.fused}};
+  if (phases) {
+    per_run.erase(per_run.begin());  // the warm-up run
+    extra["phases"] = phase_table(cfg, per_run, static_cast<double>(B * H * W), median_of(ms));
+  }
   report("loss-" + cfg.preset + (cfg.scales > 1 ? "-s" + std::to_string(cfg.scales) : ""), B, W, H, threads, ms,
-         {{"fused", cfg.fused}});
+         extra);
   return 0;
 }
 
@@ -481,7 +621,7 @@ int main(int argc, char** argv) {
       "usage: coprou-bench posenet-infer [--width 832 --height 256] [--repeats 10] [--threads 2]\n"
       "       coprou-bench posenet-train [--batch 4 --width 416 --height 128] [--repeats 5] [--threads 2]\n"
       "       coprou-bench loss [--batch 4 --width 416 --height 128] [--preset coprou-official] [--scales 1]\n"
-      "                         [--fused 1|0]\n"
+      "                         [--fused 1|0] [--phases 0|1]\n"
       "                         [--inputs DIR] [--repeats 5] [--threads 2]\n"
       "       coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]\n"
       "                               [--preset coprou-paper] [--scales 3] [--fused 1|0] [--concurrent 1|0]\n"
@@ -493,6 +633,7 @@ int main(int argc, char** argv) {
       "                              [--repeats 5] [--threads 2]\n"
       "       coprou-bench conv [--batch 4 --in 64 --out 64 --width 104 --height 32] [--reflect 0] [--repeats 5]\n"
       "                         [--threads 2]\n"
+      "       coprou-bench machine [--mib 256] [--n 2048] [--repeats 9] [--threads 2]\n"
       "every subcommand: [--conv auto|im2col|winograd]   (how the 3x3 stride-1 convolutions run)\n";
   if (argc < 2 || std::string(argv[1]) == "--help") {
     std::cout << usage;
@@ -505,6 +646,7 @@ int main(int argc, char** argv) {
     if (cmd == "posenet-infer") return posenet_infer(argc, argv);
     if (cmd == "posenet-train") return posenet_train(argc, argv);
     if (cmd == "loss") return loss(argc, argv);
+    if (cmd == "machine") return machine(argc, argv);
     if (cmd == "train-step") return train_step(argc, argv);
     if (cmd == "depthnet-train") return depthnet_train(argc, argv);
     if (cmd == "vit-forward") return vit_forward(argc, argv);

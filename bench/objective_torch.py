@@ -464,13 +464,15 @@ class CoprouRng:
         return np.array(out, dtype=np.float64)
 
 
-def smooth_image(rng, B, H, W, shift):
-    """sin(0.11 (x + shift) + c) cos(0.07 y) + 0.1 U(-1, 1), [B,3,H,W] float32 (the benches')."""
+def smooth_image(rng, B, H, W, shift, scale=1.0):
+    """sin(0.11 (x/scale + shift) + c) cos(0.07 y/scale) + 0.1 U(-1, 1), [B,3,H,W] float32 (the
+    benches'; the loss bench stretches the scene by scale = W/832, as coprou-bench loss does)."""
     u = rng.uniform(B * 3 * H * W).reshape(B, 3, H, W)
     x = np.arange(W, dtype=np.float64).reshape(1, 1, 1, W)
     y = np.arange(H, dtype=np.float64).reshape(1, 1, H, 1)
     ch = np.arange(3, dtype=np.float64).reshape(1, 3, 1, 1)
-    return (np.sin(0.11 * (x + shift) + ch) * np.cos(0.07 * y) + 0.1 * (-1.0 + 2.0 * u)).astype(np.float32)
+    return (np.sin(0.11 * (x / scale + shift) + ch) * np.cos(0.07 * (y / scale)) +
+            0.1 * (-1.0 + 2.0 * u)).astype(np.float32)
 
 
 def slanted_map(rng, B, H, W, lo, hi):
@@ -493,10 +495,11 @@ def synthetic_arrays(B, H, W):
     """The inputs of `coprou-bench loss` (Rng(4), same call order), as float32 numpy arrays
     named like a parity inputs/ folder."""
     rng = CoprouRng(4)
-    a = {"tgt_img": smooth_image(rng, B, H, W, 0.0), "tgt_depth": slanted_map(rng, B, H, W, 30, 3),
+    scale = W / 832.0  # the same scene at every size
+    a = {"tgt_img": smooth_image(rng, B, H, W, 0.0, scale), "tgt_depth": slanted_map(rng, B, H, W, 30, 3),
          "tgt_sigma": slanted_map(rng, B, H, W, 0.2, 0.6), "intrinsics": bench_intrinsics(B, H, W)}
     for k in range(2):
-        a["ref_img_%d" % k] = smooth_image(rng, B, H, W, -2.0 if k == 0 else 2.0)
+        a["ref_img_%d" % k] = smooth_image(rng, B, H, W, -2.0 if k == 0 else 2.0, scale)
         a["ref_depth_%d" % k] = slanted_map(rng, B, H, W, 30, 3)
         a["ref_sigma_%d" % k] = slanted_map(rng, B, H, W, 0.2, 0.6)
         p = np.zeros((B, 6), dtype=np.float32)

@@ -518,6 +518,10 @@ TEST_CASE("a user term joins the objective: value, pair wiring and gradient", "[
     auto d = fixtures::random_inputs(7, 1, 10, 12);
     LossConfig cfg = LossConfig::preset_config("coprou-official");
     cfg.scales = scales;
+    // a user term makes the objective run op by op (the term reads that path's maps): the plain
+    // objective too, so that the built-in values below compare exactly (the fused kernel sums in
+    // another order: equal to ~1e-16, tests/test_loss_fused.cpp)
+    cfg.fused = false;
     Objective<double> plain(cfg), joined(cfg);
     auto term = std::make_shared<MeanDepthTerm>();
     joined.add_term(term, 2.5);

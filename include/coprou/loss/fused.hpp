@@ -25,6 +25,7 @@
 #include <limits>
 #include <vector>
 
+#include "coprou/core/lanes.hpp"
 #include "coprou/geometry/warp.hpp"
 #include "coprou/loss/config.hpp"
 #include "coprou/loss/geometry.hpp"
@@ -415,14 +416,21 @@ class FusedPairwise {
     }
     T* mask = &(*m.mask)(b, 0, r, 0);
     std::copy(M, M + W, mask);
-    for (Index q = 0; q < W; ++q) {  // in double, in pixel order: fixed sums
+    // in double, eight interleaved sums per row (core/lanes.hpp), rows in order: fixed sums
+    detail::Lanes ps, gs, mc, vc;
+    const T* V = st.valid;
+    detail::lane_sums(W, ps, [PM, M, W](Index q) {
       const double Mq = static_cast<double>(M[q]);
-      photo_sum += static_cast<double>(PM[q]) * Mq + static_cast<double>(PM[W + q]) * Mq +
-                   static_cast<double>(PM[2 * W + q]) * Mq;
-      geo_sum += static_cast<double>(GE[q]) * Mq;
-      mask_count += static_cast<double>(M[q]);
-      valid_count += static_cast<double>(st.valid[q]);
-    }
+      return static_cast<double>(PM[q]) * Mq + static_cast<double>(PM[W + q]) * Mq +
+             static_cast<double>(PM[2 * W + q]) * Mq;
+    });
+    detail::lane_sums(W, gs, [GE, M](Index q) { return static_cast<double>(GE[q]) * static_cast<double>(M[q]); });
+    detail::lane_sums(W, mc, [M](Index q) { return static_cast<double>(M[q]); });
+    detail::lane_sums(W, vc, [V](Index q) { return static_cast<double>(V[q]); });
+    photo_sum += ps.total();
+    geo_sum += gs.total();
+    mask_count += mc.total();
+    valid_count += vc.total();
   }
 
   /// Row r of image b: every pixel's gradient back to the window moments (then their row
@@ -652,14 +660,11 @@ class FusedPairwise {
     if (g.pose) {
       double* partial = &row_partials_[static_cast<size_t>(b * H + r) * 6];
       for (int k = 0; k < 6; ++k) {
-        // four interleaved double sums (a fixed order: thread-count independent), not one chain
-        double acc[4] = {0, 0, 0, 0};
+        // eight interleaved double sums (a fixed order: thread-count independent), not one chain
+        detail::Lanes acc;
         const T* p = pr + k * W;
-        Index q = 0;
-        for (; q + 4 <= W; q += 4)
-          for (int j = 0; j < 4; ++j) acc[j] += static_cast<double>(p[q + j]);
-        for (; q < W; ++q) acc[0] += static_cast<double>(p[q]);
-        partial[k] += (acc[0] + acc[1]) + (acc[2] + acc[3]);
+        detail::lane_sums(W, acc, [p](Index q) { return static_cast<double>(p[q]); });
+        partial[k] += acc.total();
       }
     }
   }

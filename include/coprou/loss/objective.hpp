@@ -15,6 +15,7 @@
 //   objective.backward(grads);                           // accumulates d total / d input
 #pragma once
 
+#include <chrono>
 #include <memory>
 #include <string>
 #include <vector>
@@ -50,6 +51,17 @@ struct TermReport {
   int ref = 0;
   bool forward = true;  ///< t ← k (true) or k ← t
   PairwiseStats stats;
+};
+
+/// Wall-clock milliseconds of the objective's phases, added to by every forward and backward of
+/// an objective that was given this struct (`Objective::set_phase_times`; every pyramid level
+/// adds into the same one). For the roofline table of bench/README.md: `coprou-bench loss --phases 1`.
+struct ObjectivePhaseTimes {
+  double terms_forward = 0;        ///< the pairwise terms' forward (one term per thread)
+  double smoothness_forward = 0;   ///< the smoothness of every frame
+  double terms_backward = 0;       ///< the terms' backward into their own zeroed gradients
+  double gradient_sum = 0;         ///< those gradients added to the caller's, term by term
+  double smoothness_backward = 0;  ///< the smoothness backward
 };
 
 /// A user term's value (summed over the pairs) and the weight it joined `total` with.
@@ -102,6 +114,11 @@ class Objective {
     check(cfg_.scales >= 1, "loss: scales must be at least 1");
   }
   const LossConfig& config() const { return cfg_; }
+  /// Times each phase into `times` (null: off, the default) from the next forward on.
+  void set_phase_times(ObjectivePhaseTimes* times) {
+    times_ = times;
+    if (coarser_) coarser_->set_phase_times(times);
+  }
 
   LossValues forward(const ObjectiveInputs<T>& in) {
     LossValues v = forward_level(in);
@@ -175,6 +192,7 @@ class Objective {
       LossConfig c = cfg_;
       c.scales = cfg_.scales - 1;
       coarser_.reset(new Objective<T>(c));
+      coarser_->set_phase_times(times_);
     }
     CoarserLevel& c = coarser_data_;
     const size_t K = in.ref_imgs.size();
@@ -231,8 +249,10 @@ class Objective {
     // same fixed-order sums, so the values do not depend on the thread count).
     std::vector<PairwiseStats> stats(2 * K);
     const bool fused = custom_.empty();  // user terms read the op-by-op term's maps
+    Stopwatch clock(times_);
     parallel_for(static_cast<int64_t>(2 * K),
                  [&](int64_t i) { stats[size_t(i)] = terms_[size_t(i)].forward(cfg_, term_inputs_[size_t(i)], fused); });
+    clock.lap(&ObjectivePhaseTimes::terms_forward);
     for (size_t i = 0; i < 2 * K; ++i) {
       TermReport t;
       t.ref = static_cast<int>(i / 2);
@@ -246,6 +266,7 @@ class Objective {
     for (size_t k = 0; k < K; ++k)
       v.smoothness_terms.push_back(
           smoothness_forward(*in.ref_depths[k], *in.ref_imgs[k], smooth_[k + 1], cfg_.smooth_eps));
+    clock.lap(&ObjectivePhaseTimes::smoothness_forward);
     for (double s : v.smoothness_terms) v.smoothness += s;
     v.total = cfg_.w_photo * v.photometric + cfg_.w_smooth * v.smoothness + cfg_.w_geo * v.geometry;
     return v;
@@ -262,6 +283,7 @@ class Objective {
       dest[i] = pair_grads(g, i);
       if (!cfg_.uses_sigma()) dest[i].tgt_sigma = dest[i].ref_sigma = nullptr;
     }
+    Stopwatch clock(times_);
     parallel_for(static_cast<int64_t>(2 * K), [&](int64_t i) {
       TermGrads& own = term_grads_[size_t(i)];
       const PairwiseGrads<T>& to = dest[size_t(i)];
@@ -281,6 +303,7 @@ class Objective {
       }
       terms_[size_t(i)].backward(cfg_, term_inputs_[size_t(i)], d_total * cfg_.w_photo, d_total * cfg_.w_geo, pg);
     });
+    clock.lap(&ObjectivePhaseTimes::terms_backward);
     auto add = [](const Tensor4<T>& from, Tensor4<T>* to) {
       if (!to) return;
       const T* a = from.data();
@@ -298,11 +321,13 @@ class Objective {
       if (dest[i].pose)
         for (Index j = 0; j < own.pose.size(); ++j) dest[i].pose->data()[j] += own.pose.data()[j];
     }
+    clock.lap(&ObjectivePhaseTimes::gradient_sum);
     const double ds = d_total * cfg_.w_smooth;
     if (g.tgt_depth) smoothness_backward(*in_.tgt_depth, smooth_[0], ds, *g.tgt_depth, cfg_.smooth_eps);
     for (size_t k = 0; k < K; ++k)
       if (Tensor4<T>* d = at(g.ref_depths, k))
         smoothness_backward(*in_.ref_depths[k], smooth_[k + 1], ds, *d, cfg_.smooth_eps);
+    clock.lap(&ObjectivePhaseTimes::smoothness_backward);
   }
 
  public:
@@ -389,6 +414,24 @@ class Objective {
     }
   }
 
+  /// Adds the milliseconds since the last lap to a phase of `times` (nothing when it is null).
+  class Stopwatch {
+   public:
+    explicit Stopwatch(ObjectivePhaseTimes* times) : times_(times) {
+      if (times_) t0_ = std::chrono::steady_clock::now();
+    }
+    void lap(double ObjectivePhaseTimes::*phase) {
+      if (!times_) return;
+      const auto t1 = std::chrono::steady_clock::now();
+      times_->*phase += std::chrono::duration<double, std::milli>(t1 - t0_).count();
+      t0_ = t1;
+    }
+
+   private:
+    ObjectivePhaseTimes* times_;
+    std::chrono::steady_clock::time_point t0_;
+  };
+
   /// A term's own gradients in backward (summed into the caller's in a fixed order).
   struct TermGrads {
     Tensor4<T> tgt_depth, ref_depth, tgt_sigma, ref_sigma;
@@ -408,6 +451,7 @@ class Objective {
   };
   std::vector<Custom> custom_;  ///< user terms (full-resolution level only)
   CoarserLevel coarser_data_;
+  ObjectivePhaseTimes* times_ = nullptr;
 };
 
 }  // namespace coprou

@@ -4,9 +4,11 @@
 // with forward differences; the means run over all B·H·(W−1) resp. B·(H−1)·W entries.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
+#include "coprou/core/lanes.hpp"
 #include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
 
@@ -36,9 +38,9 @@ double smoothness_forward(const Tensor4<T>& depth, const Tensor4<T>& img, Smooth
   parallel_for(B, [&](int64_t b) {
     const Index N = H * W;
     const T* D = &depth(b, 0, 0, 0);
-    double m = 0;
-    for (Index i = 0; i < N; ++i) m += static_cast<double>(D[i]);
-    m /= static_cast<double>(N);
+    detail::Lanes ml;  // eight interleaved double sums (core/lanes.hpp): one chain is latency-bound
+    detail::lane_sums(N, ml, [D](Index i) { return static_cast<double>(D[i]); });
+    const double m = ml.total() / static_cast<double>(N);
     cache.mean_depth[b] = m;
     const T denom = static_cast<T>(m + eps);
     T* nd = &cache.norm_depth(b, 0, 0, 0);
@@ -46,25 +48,29 @@ double smoothness_forward(const Tensor4<T>& depth, const Tensor4<T>& img, Smooth
     const T* I = &img(b, 0, 0, 0);
     // n edges of row y, each from pixel x to x + step (1: along x, W: along y): the weights
     // e^{−mean_c|∂I|} (the exponents first, then Eigen's vectorised exp), and |∂d|·w added to
-    // `sum` in double, edge by edge
-    auto edges = [&](Index y, Index n, Index step, T* w, double& sum) {
+    // the lanes of `sum` in double, edge by edge
+    auto edges = [&](Index y, Index n, Index step, T* w, detail::Lanes& sum) {
       const Index o = y * W;
-      for (Index x = 0; x < n; ++x) {
-        T g = 0;
-        for (Index c = 0; c < C; ++c) g += std::abs(I[c * N + o + x] - I[c * N + o + x + step]);
-        w[x] = -g / T(C);
+      // channel by channel over the row (unit stride: vectorises; the same sum per edge, in
+      // channel order, as one edge at a time over the channels)
+      std::fill_n(w, n, T(0));
+      for (Index c = 0; c < C; ++c) {
+        const T* a = I + c * N + o;
+        for (Index x = 0; x < n; ++x) w[x] += std::abs(a[x] - a[x + step]);
       }
+      for (Index x = 0; x < n; ++x) w[x] = -w[x] / T(C);
       Eigen::Map<Eigen::Array<T, Eigen::Dynamic, 1>> a(w, n);
       a = a.exp();
-      for (Index x = 0; x < n; ++x) sum += static_cast<double>(std::abs(nd[o + x] - nd[o + x + step]) * w[x]);
+      const T* d = nd + o;
+      detail::lane_sums(n, sum, [d, w, step](Index x) { return static_cast<double>(std::abs(d[x] - d[x + step]) * w[x]); });
     };
-    double sx = 0, sy = 0;
+    detail::Lanes sx, sy;
     for (Index y = 0; y < H; ++y) {
       edges(y, W - 1, 1, &cache.weight_x(b, 0, y, 0), sx);
       if (y + 1 < H) edges(y, W, W, &cache.weight_y(b, 0, y, 0), sy);
     }
-    cache.sums[size_t(2 * b)] = sx;
-    cache.sums[size_t(2 * b + 1)] = sy;
+    cache.sums[size_t(2 * b)] = sx.total();
+    cache.sums[size_t(2 * b + 1)] = sy.total();
   });
   double sx = 0, sy = 0;
   for (Index b = 0; b < B; ++b) {
@@ -111,9 +117,10 @@ void smoothness_backward(const Tensor4<T>& depth, const SmoothnessCache<T>& cach
     }
     // forward: d_i = D_i / (m + ε), m = ΣD/N → ∂L/∂D_j = g_j/(m+ε) − Σ_i g_i D_i / ((m+ε)² N)
     const double denom = cache.mean_depth[b] + eps;
-    double dot = 0;
-    for (Index i = 0; i < H * W; ++i) dot += g[i] * static_cast<double>((&depth(b, 0, 0, 0))[i]);
-    const double common = dot / (denom * denom * static_cast<double>(H * W));
+    const T* D = &depth(b, 0, 0, 0);
+    detail::Lanes dot;
+    detail::lane_sums(H * W, dot, [g, D](Index i) { return g[i] * static_cast<double>(D[i]); });
+    const double common = dot.total() / (denom * denom * static_cast<double>(H * W));
     T* dd = &d_depth(b, 0, 0, 0);
     for (Index i = 0; i < H * W; ++i) dd[i] += static_cast<T>(g[i] / denom - common);
   });

@@ -16,6 +16,7 @@
 #include <string>
 
 #include "coprou/core/error.hpp"
+#include "coprou/core/lanes.hpp"
 #include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
 #include "coprou/nn/param.hpp"
@@ -24,22 +25,8 @@ namespace coprou {
 namespace nn {
 
 namespace detail {
-/// Eight partial sums in double, value i going to sum i mod 8 (of its call), added up in a fixed
-/// tree: a fixed order, independent of the thread count, that vectorises (a single double sum
-/// is one dependent add per value, latency-bound: BatchNorm was ~6 % of a PoseNet step so).
-struct Lanes {
-  double a[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-  double total() const { return ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7])); }
-};
-/// lanes.a[i mod 8] += f(i) for i in [0, n).
-template <typename F>
-inline void lane_sums(Index n, Lanes& lanes, F&& f) {
-  double* a = lanes.a;
-  Index i = 0;
-  for (; i + 8 <= n; i += 8)
-    for (int k = 0; k < 8; ++k) a[k] += f(i + k);
-  for (int k = 0; i < n; ++i, ++k) a[k] += f(i);
-}
+using coprou::detail::Lanes;  // core/lanes.hpp
+using coprou::detail::lane_sums;
 }  // namespace detail
 
 /// One BatchNorm2d call: the per-channel mean and 1/sqrt(var + ε) it normalised with (batch
