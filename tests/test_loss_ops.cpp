@@ -3,6 +3,7 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
+#include <chrono>
 
 #include "coprou/loss/objective.hpp"
 #include "coprou/testing/gradcheck.hpp"
@@ -486,6 +487,47 @@ TEST_CASE("objective gradient with a 3-level pyramid (coprou-official)", "[objec
   const LossValues v = objective.forward(d.inputs());
   CHECK(v.total != Approx(total1));  // the coarse levels contribute
   check_objective("pyramid", cfg, d, {"tgt_depth", "ref_sigma_0", "pose_1"});
+}
+
+TEST_CASE("phase times: every phase timed, over every level, and the results unchanged", "[objective][timing]") {
+  for (int scales : {1, 2}) {
+    INFO("scales " << scales);
+    LossConfig cfg = LossConfig::preset_config("coprou-official");
+    cfg.scales = scales;
+    auto d = fixtures::random_inputs(61, 2, 12, 14);
+    Objective<double> plain(cfg), timed(cfg);
+    ObjectivePhaseTimes times;
+    timed.set_phase_times(&times);
+    const LossValues a = plain.forward(d.inputs());
+    auto ga = d.zero_grads(true);
+    plain.backward(ga);
+    const std::vector<double> plain_grad(d.d_tgt_depth.data(), d.d_tgt_depth.data() + d.d_tgt_depth.size());
+    const double plain_pose = d.d_pose[1](0, 4);
+    const auto t0 = std::chrono::steady_clock::now();
+    const LossValues b = timed.forward(d.inputs());
+    auto gb = d.zero_grads(true);
+    timed.backward(gb);
+    const double wall = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    CHECK(b.total == a.total);  // timing changes nothing
+    CHECK(std::equal(plain_grad.begin(), plain_grad.end(), d.d_tgt_depth.data()));
+    CHECK(d.d_pose[1](0, 4) == plain_pose);
+    const double phases[] = {times.terms_forward, times.smoothness_forward, times.terms_backward, times.gradient_sum,
+                             times.smoothness_backward};
+    double sum = 0;
+    for (double p : phases) {
+      CHECK(p > 0);
+      sum += p;
+    }
+    CHECK(sum <= wall);
+    // a second forward adds to the same struct; without one, nothing is timed
+    const double before = times.terms_forward;
+    timed.forward(d.inputs());
+    CHECK(times.terms_forward > before);
+    timed.set_phase_times(nullptr);
+    const double held = times.terms_forward;
+    timed.forward(d.inputs());
+    CHECK(times.terms_forward == held);
+  }
 }
 
 namespace {
