@@ -55,7 +55,8 @@ struct TermReport {
 
 /// Wall-clock milliseconds of the objective's phases, added to by every forward and backward of
 /// an objective that was given this struct (`Objective::set_phase_times`; every pyramid level
-/// adds into the same one). For the roofline table of bench/README.md: `coprou-bench loss --phases 1`.
+/// adds into the same one, the 2×2 downsampling between levels is in no phase). For the roofline
+/// table of bench/README.md: `coprou-bench loss --phases 1`.
 struct ObjectivePhaseTimes {
   double terms_forward = 0;        ///< the pairwise terms' forward (one term per thread)
   double smoothness_forward = 0;   ///< the smoothness of every frame
