@@ -137,6 +137,41 @@ TEST_CASE("train: the loss decreases over a short run", "[train]") {
   CHECK(last < first - 0.05);
 }
 
+TEST_CASE("train: resuming accepts keys added since the run began, at their defaults, and nothing else",
+          "[train][resume][config]") {
+  train::TrainConfig cfg;
+  cfg.root = "data";
+  cfg.lr = 3e-4;
+  nlohmann::ordered_json stored = train::config_to_json(cfg);
+  std::vector<std::string> added;
+  CHECK(train::config_resume_difference(stored.dump(2), cfg, &added).empty());
+  CHECK(added.empty());
+  // a run from before `max_bad_steps` and `dataset.cache_mib` existed: they take their defaults
+  stored.erase("max_bad_steps");
+  stored["dataset"].erase("cache_mib");
+  CHECK(train::config_resume_difference(stored.dump(2), cfg, &added).empty());
+  CHECK(added == std::vector<std::string>({"dataset.cache_mib", "max_bad_steps"}));
+  // ... but not when the run now asks for another value of such a key
+  train::TrainConfig other = cfg;
+  other.cache_mib = 16;
+  std::string why = train::config_resume_difference(stored.dump(2), other);
+  CHECK(why.find("'dataset.cache_mib' is 16") != std::string::npos);
+  CHECK(why.find("before the key existed") != std::string::npos);
+  // a value that differs, a key that is no longer known, text that is not a configuration
+  other = cfg;
+  other.lr = 1e-4;
+  why = train::config_resume_difference(train::config_to_json(cfg).dump(), other);
+  CHECK(why.find("'lr' was") != std::string::npos);
+  nlohmann::ordered_json extra = train::config_to_json(cfg);
+  extra["old_key"] = 1;
+  CHECK(train::config_resume_difference(extra.dump(), cfg).find("'old_key' is no longer") != std::string::npos);
+  nlohmann::ordered_json loss = train::config_to_json(cfg);
+  loss["loss"] = {{"alpha", 0.5}};  // the loss overrides compare as one value
+  CHECK(train::config_resume_difference(loss.dump(), cfg).find("'loss' was") != std::string::npos);
+  CHECK(train::config_resume_difference("{not json", cfg) == "the stored configuration is not JSON");
+  CHECK(train::config_resume_difference("[1]", cfg) == "the stored configuration is not a JSON object");
+}
+
 TEST_CASE("train: a checkpoint round-trips the model and the optimiser", "[train][checkpoint]") {
   train::VoModel<float> model(0.125, 0.125);
   Rng rng(9);

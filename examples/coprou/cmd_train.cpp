@@ -243,8 +243,10 @@ int train_loop(Model& model, Run& r) {
     // Stopped (or killed) before the first checkpoint: the run restarts from its seed, which
     // draws the same initial weights, if it is this configuration's run.
     std::error_code ec;
-    if (fs::exists(run_dir + "/config.json", ec) && read_file_text(run_dir + "/config.json") != resolved)
-      fail(run_dir, "/config.json: the run was started with another configuration");
+    if (fs::exists(run_dir + "/config.json", ec)) {
+      const std::string why = train::config_resume_difference(read_file_text(run_dir + "/config.json"), cfg);
+      if (!why.empty()) fail(run_dir, "/config.json: the run was started with another configuration: ", why);
+    }
     std::cerr << "coprou train: " << run_dir << " has no checkpoint yet; starting it from step 0\n";
     resume = false;
     fs::remove(log_path, ec);
@@ -264,8 +266,15 @@ int train_loop(Model& model, Run& r) {
       }
     }
     if (ckpt.empty()) fail(run_dir, "/checkpoints: none of the ", ckpts.size(), " checkpoints can be read");
-    if (info.config_json != resolved)
-      fail(ckpt, ": the checkpoint was written with another configuration (see ", run_dir, "/config.json)");
+    std::vector<std::string> added;
+    const std::string why = train::config_resume_difference(info.config_json, cfg, &added);
+    if (!why.empty())
+      fail(ckpt, ": the checkpoint was written with another configuration: ", why, " (see ", run_dir, "/config.json)");
+    if (!added.empty() && !quiet) {
+      std::cerr << "coprou train: keys added since the run began, at their defaults:";
+      for (const std::string& k : added) std::cerr << " " << k;
+      std::cerr << "\n";
+    }
     step = info.step;
     train_report::truncate_log(log_path, step);
     std::cerr << "coprou train: resuming " << run_dir << " at step " << step << "\n";

@@ -24,6 +24,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <functional>
 #include <set>
 #include <string>
 #include <utility>
@@ -364,6 +365,49 @@ inline nlohmann::ordered_json config_to_json(const TrainConfig& c) {
                 {"feature_cache", c.feature_cache}, {"feature_cache_mib", c.feature_cache_mib},
                 {"feature_cache_disk_mib", c.feature_cache_disk_mib}};
   return j;
+}
+
+/// Whether a run whose resolved configuration was `stored` (config.json, or a checkpoint's copy)
+/// can go on under `current`: every key both have must hold the same value, and a key `stored`
+/// lacks (added to coprou after the run began) must hold its default, as the run then used it
+/// (a key `stored` has and `current` lacks is no longer known: not resumable). Returns "" when
+/// it can, else the first key that differs and why; `added` gets the keys taken at their default.
+inline std::string config_resume_difference(const std::string& stored, const TrainConfig& current,
+                                            std::vector<std::string>* added = nullptr) {
+  nlohmann::ordered_json old;
+  try {
+    old = nlohmann::ordered_json::parse(stored);
+  } catch (const std::exception&) {
+    return "the stored configuration is not JSON";
+  }
+  const nlohmann::ordered_json now = config_to_json(current), defaults = config_to_json(TrainConfig{});
+  std::string why;
+  // a key is a leaf unless both sides hold an object there (`loss` holds free-form overrides)
+  std::function<void(const nlohmann::ordered_json&, const nlohmann::ordered_json&, const nlohmann::ordered_json*,
+                     const std::string&)>
+      walk = [&](const nlohmann::ordered_json& a, const nlohmann::ordered_json& b, const nlohmann::ordered_json* d,
+                 const std::string& prefix) {
+        for (auto it = b.begin(); it != b.end() && why.empty(); ++it) {
+          const std::string key = prefix + it.key();
+          const nlohmann::ordered_json* dk = d && d->is_object() && d->contains(it.key()) ? &d->at(it.key()) : nullptr;
+          if (!a.contains(it.key())) {
+            if (!dk || *dk != it.value())
+              why = "'" + key + "' is " + it.value().dump() + ", and the run began before the key existed (so at " +
+                    (dk ? dk->dump() : std::string("no value")) + ")";
+            else if (added)
+              added->push_back(key);
+          } else if (a.at(it.key()).is_object() && it.value().is_object() && key != "loss") {
+            walk(a.at(it.key()), it.value(), dk, key + ".");
+          } else if (a.at(it.key()) != it.value()) {
+            why = "'" + key + "' was " + a.at(it.key()).dump() + ", now " + it.value().dump();
+          }
+        }
+        for (auto it = a.begin(); it != a.end() && why.empty(); ++it)
+          if (!b.contains(it.key())) why = "'" + prefix + it.key() + "' is no longer a configuration key";
+      };
+  if (!old.is_object()) return "the stored configuration is not a JSON object";
+  walk(old, now, &defaults, "");
+  return why;
 }
 
 }  // namespace train
