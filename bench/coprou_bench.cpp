@@ -116,11 +116,17 @@ std::vector<double> time_runs(int warmup, int repeats, Fn&& fn) {
   return ms;
 }
 
+double median_of(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  const size_t n = v.size();
+  return n == 0 ? 0.0 : n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
 void report(const std::string& name, long batch, long width, long height, int threads, std::vector<double> ms,
             const nlohmann::ordered_json& extra = nlohmann::ordered_json::object()) {
   std::sort(ms.begin(), ms.end());
   const size_t n = ms.size();
-  const double median = n % 2 ? ms[n / 2] : 0.5 * (ms[n / 2 - 1] + ms[n / 2]);
+  const double median = median_of(ms);
   nlohmann::ordered_json j;
   j["bench"] = name;
   j["impl"] = "coprou";
@@ -196,12 +202,6 @@ int posenet_train(int argc, char** argv) {
   return 0;
 }
 
-double median_of(std::vector<double> v) {
-  std::sort(v.begin(), v.end());
-  const size_t n = v.size();
-  return n == 0 ? 0.0 : n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-}
-
 // The objective's phases (ObjectivePhaseTimes) for `loss --phases 1`: each phase's median ms and,
 // for the fused coprou-official objective at one scale (2 references, both directions: 4 pairwise
 // terms, 3 smoothness frames), the bytes it must move at least and the arithmetic it does, per
@@ -248,13 +248,13 @@ nlohmann::ordered_json phase_table(const LossConfig& cfg, const std::vector<Obje
     }
     return e;
   };
+  double flops = 0;
   for (const Phase& p : table) {
     std::vector<double> v;
     for (const ObjectivePhaseTimes& r : runs) v.push_back(r.*(p.field));
     out[p.name] = entry(median_of(v), p.bytes_per_px * pixels, p.flops_per_px * pixels);
+    flops += p.flops_per_px * pixels;
   }
-  double flops = 0;
-  for (const Phase& p : table) flops += p.flops_per_px * pixels;
   out["objective"] = entry(total_ms, (9 + 6 + 6) * 4.0 * pixels, flops);
   if (!modelled) out["model"] = "none: bytes and flops are modelled for the fused coprou-official objective at 1 scale";
   return out;
@@ -391,9 +391,11 @@ int loss(int argc, char** argv) {
   Objective<float> objective(cfg);
   const bool phases = a.count("phases") && get_switch(a, "phases");
   ObjectivePhaseTimes times;
+  const int repeats = static_cast<int>(get(a, "repeats", 5));
   std::vector<ObjectivePhaseTimes> per_run;
+  per_run.reserve(static_cast<size_t>(repeats) + 1);  // no growth inside the timed runs
   if (phases) objective.set_phase_times(&times);
-  const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
+  const auto ms = time_runs(1, repeats, [&] {
     times = ObjectivePhaseTimes{};
     resize_zero(d_depth, dims_of(depth));
     resize_zero(d_sigma, dims_of(sigma));
