@@ -19,7 +19,9 @@
 //   coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]
 //                           [--preset coprou-paper] [--scales 3] [--repeats 5] [--threads 2]
 // train-step: the trainer's whole step (train::TrainStep::run: DepthNet on the target and both
-// references, PoseNet on the 4 pairs, the objective, backward) and one AdamW update.
+// references, PoseNet on the 4 pairs, the objective, backward) and one AdamW update. With
+// `--phases 1` the JSON object also has "phases_ms": the medians of its four parts, timed one by
+// one (forward: the networks and the objective; objective_backward; networks_backward; optimizer).
 //   coprou-bench depthnet-train [--batch 12 --width 192 --height 64] [--depth-width 1] [--repeats 5]
 // depthnet-train: zero the gradients, a training-mode DepthNet forward of [B,3,H,W], the loss
 // ½|out₀|² over the finest output's two channels, backward, one AdamW update.
@@ -40,6 +42,7 @@
 // (nn::default_conv_algorithm; auto = Winograd where nn::Conv2d's rule picks it). The JSON
 // object names it as "conv".
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -421,7 +424,7 @@ int loss(int argc, char** argv) {
 
 int train_step(int argc, char** argv) {
   const auto a = parse(argc, argv, {"batch", "width", "height", "depth-width", "pose-width", "preset", "scales",
-                                    "repeats", "threads", "fused", "concurrent"});
+                                    "repeats", "threads", "fused", "concurrent", "phases"});
   const long B = get(a, "batch", 4), W = get(a, "width", 104), H = get(a, "height", 32);
   const double dw = get_real(a, "depth-width", 0.25), pw = get_real(a, "pose-width", 0.25);
   const int threads = set_threads(get(a, "threads", 2));
@@ -445,9 +448,31 @@ int train_step(int argc, char** argv) {
   train::TrainStep<float> step(cfg);
   step.concurrent_networks = get_switch(a, "concurrent");
   nn::AdamW<float> opt = bench::adamw();
-  const auto ms = time_runs(1, static_cast<int>(get(a, "repeats", 5)), [&] {
-    step.run(model, in);
+  const bool phases = a.count("phases") && get_switch(a, "phases");
+  // --phases 1: the step's four parts timed one by one (TrainStep::run is the first three)
+  const int repeats = static_cast<int>(get(a, "repeats", 5));
+  std::array<std::vector<double>, 4> part_ms;
+  for (auto& v : part_ms) v.reserve(static_cast<size_t>(repeats) + 1);
+  const auto ms = time_runs(1, repeats, [&] {
+    if (!phases) {
+      step.run(model, in);
+      opt.step(model);
+      return;
+    }
+    auto t = std::chrono::steady_clock::now();
+    auto lap = [&](size_t part) {
+      const auto now = std::chrono::steady_clock::now();
+      part_ms[part].push_back(std::chrono::duration<double, std::milli>(now - t).count());
+      t = now;
+    };
+    step.forward(model, in);
+    lap(0);
+    step.objective_backward();
+    lap(1);
+    step.networks_backward(model);
+    lap(2);
     opt.step(model);
+    lap(3);
   });
   nlohmann::ordered_json extra;
   extra["depth_width"] = dw;
@@ -456,6 +481,15 @@ int train_step(int argc, char** argv) {
   extra["scales"] = cfg.scales;
   extra["fused"] = cfg.fused;
   extra["concurrent"] = step.concurrent_networks;
+  if (phases) {
+    const char* names[4] = {"forward", "objective_backward", "networks_backward", "optimizer"};
+    nlohmann::ordered_json p;
+    for (size_t i = 0; i < 4; ++i) {
+      part_ms[i].erase(part_ms[i].begin());  // the warm-up run
+      p[names[i]] = median_of(part_ms[i]);
+    }
+    extra["phases_ms"] = p;
+  }
   report("train-step", B, W, H, threads, ms, extra);
   return 0;
 }
@@ -627,6 +661,7 @@ int main(int argc, char** argv) {
       "                         [--inputs DIR] [--repeats 5] [--threads 2]\n"
       "       coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]\n"
       "                               [--preset coprou-paper] [--scales 3] [--fused 1|0] [--concurrent 1|0]\n"
+      "                               [--phases 0|1]\n"
       "                               [--repeats 5] [--threads 2]\n"
       "       coprou-bench depthnet-train [--batch 12 --width 192 --height 64] [--depth-width 1] [--repeats 5]\n"
       "                                   [--threads 2]\n"

@@ -224,7 +224,7 @@ TEST_CASE("Conv2d over chunks of the batch equals one item at a time", "[nn][con
 // The Winograd path against im2col (the oracle) on the shapes where tiles and padding meet:
 // odd and even sizes (tiles past the edge), sizes 1 and 2 (reflection replicates / reflects onto
 // the only other cell), chunks of one item and of the whole batch, with and without dx.
-TEST_CASE("Winograd F(2x2,3x3) and F(4x4,3x3) equal im2col, forward and backward", "[nn][conv][winograd]") {
+TEST_CASE("Winograd F(2x2,3x3), F(4x4,3x3) and the direct path equal im2col, forward and backward", "[nn][conv][winograd]") {
   Rng rng(77);
   const std::vector<std::pair<Index, Index>> sizes = {{1, 1}, {1, 5}, {2, 2}, {2, 3}, {3, 1},
                                                        {5, 4}, {4, 7}, {7, 6}, {8, 8}, {9, 10}, {6, 13}};
@@ -239,10 +239,12 @@ TEST_CASE("Winograd F(2x2,3x3) and F(4x4,3x3) equal im2col, forward and backward
         fill_uniform(x, rng);
         fill_uniform(dy, rng);
         std::vector<std::vector<double>> runs;
-        for (auto algo : {nn::ConvAlgorithm::im2col, nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4}) {
+        for (auto algo : {nn::ConvAlgorithm::im2col, nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4,
+                          nn::ConvAlgorithm::direct}) {
           conv.algorithm = algo;
           REQUIRE(conv.winograd_tile(B, H, W) ==
                   (algo == nn::ConvAlgorithm::winograd ? 2 : algo == nn::ConvAlgorithm::winograd4 ? 4 : 0));
+          REQUIRE(conv.uses_direct() == (algo == nn::ConvAlgorithm::direct));
           // chunks of `chunk` items on both paths
           conv.chunk_scalars = chunk * std::max<Index>({27 * H * W, 16 * 5 * ((H + 1) / 2) * ((W + 1) / 2),
                                                         36 * 5 * ((H + 3) / 4) * ((W + 3) / 4)});
@@ -261,7 +263,7 @@ TEST_CASE("Winograd F(2x2,3x3) and F(4x4,3x3) equal im2col, forward and backward
         }
         INFO("H " << H << " W " << W << " chunk " << chunk << (mode == nn::Padding::reflect ? " reflect" : " zeros"));
         for (size_t r = 1; r < runs.size(); ++r) {
-          INFO("tile " << 2 * r);
+          INFO((r < 3 ? "tile " + std::to_string(2 * r) : std::string("direct")));
           REQUIRE(runs[r].size() == runs[0].size());
           double worst = 0;
           for (size_t i = 0; i < runs[0].size(); ++i) worst = std::max(worst, std::abs(runs[r][i] - runs[0][i]));
@@ -275,7 +277,8 @@ TEST_CASE("Winograd F(2x2,3x3) and F(4x4,3x3) equal im2col, forward and backward
 // so a value left unwritten fails; on every path and padding, odd sizes too.
 TEST_CASE("Conv2d backward overwrites dx when asked, on every path", "[nn][conv][winograd]") {
   Rng rng(80);
-  for (auto algo : {nn::ConvAlgorithm::im2col, nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4})
+  for (auto algo : {nn::ConvAlgorithm::im2col, nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4,
+                    nn::ConvAlgorithm::direct})
     for (auto mode : {nn::Padding::zeros, nn::Padding::reflect})
       for (const auto& hw : std::vector<std::pair<Index, Index>>{{1, 1}, {3, 5}, {9, 10}, {6, 13}}) {
         const Index B = 2, H = hw.first, W = hw.second;
@@ -293,7 +296,7 @@ TEST_CASE("Conv2d backward overwrites dx when asked, on every path", "[nn][conv]
         conv.backward(x, dy, &written, scratch, false);
         Tensor4<double> resized;  // a wrong shape is resized
         conv.backward(x, dy, &resized, scratch, false);
-        INFO("H " << H << " W " << W << " tile " << conv.winograd_tile(B, H, W)
+        INFO("H " << H << " W " << W << " tile " << conv.winograd_tile(B, H, W) << (conv.uses_direct() ? " direct" : "")
                   << (mode == nn::Padding::reflect ? " reflect" : " zeros"));
         REQUIRE(resized.size() == added.size());
         Index differ = 0;
@@ -304,9 +307,9 @@ TEST_CASE("Conv2d backward overwrites dx when asked, on every path", "[nn][conv]
       }
 }
 
-TEST_CASE("Winograd convolution gradients, zero and reflection padding", "[nn][conv][winograd]") {
+TEST_CASE("Winograd and direct convolution gradients, zero and reflection padding", "[nn][conv][winograd]") {
   Rng rng(78);
-  for (auto algo : {nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4})
+  for (auto algo : {nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4, nn::ConvAlgorithm::direct})
   for (auto mode : {nn::Padding::zeros, nn::Padding::reflect})
     for (const auto& hw : std::vector<std::pair<Index, Index>>{{5, 6}, {2, 3}, {9, 6}}) {
       nn::Conv2d<double> conv(2, 3, 3, 1, 1, true, mode);
@@ -320,7 +323,10 @@ TEST_CASE("Winograd convolution gradients, zero and reflection padding", "[nn][c
       GradCheckOptions opts = tight();
       opts.step = 1e-3;
       check_layer<nn::Conv2d<double>, nn::ConvScratch<double>>(
-          std::string(algo == nn::ConvAlgorithm::winograd ? "winograd " : "winograd4 ") + std::to_string(hw.first) +
+          std::string(algo == nn::ConvAlgorithm::winograd    ? "winograd "
+                      : algo == nn::ConvAlgorithm::winograd4 ? "winograd4 "
+                                                             : "direct ") +
+              std::to_string(hw.first) +
               "x" + std::to_string(hw.second) +
               (mode == nn::Padding::reflect ? " reflect" : " zeros"),
           conv, x, opts);
@@ -352,22 +358,41 @@ TEST_CASE("automatic picks Winograd only for 3x3 stride 1 pad 1 with enough chan
   CHECK(forced.winograd_tile(1, 2, 2) == 4);
   nn::default_conv_algorithm() = nn::ConvAlgorithm::im2col;
   CHECK_FALSE(nn::Conv2d<float>(64, 64, 3, 1, 1).uses_winograd(4, 32, 104));
+  CHECK_FALSE(nn::Conv2d<float>(16, 2, 3, 1, 1).uses_direct());
   nn::default_conv_algorithm() = nn::ConvAlgorithm::automatic;
 }
 
+TEST_CASE("automatic picks the direct path for 3x3 stride 1 pad 1 with at most 4 output channels", "[nn][conv]") {
+  CHECK(nn::Conv2d<float>(16, 2, 3, 1, 1, true, nn::Padding::reflect).uses_direct());
+  CHECK(nn::Conv2d<float>(128, 4, 3, 1, 1).uses_direct());
+  CHECK_FALSE(nn::Conv2d<float>(16, 5, 3, 1, 1).uses_direct());
+  CHECK_FALSE(nn::Conv2d<float>(16, 2, 3, 2, 1).uses_direct());
+  CHECK_FALSE(nn::Conv2d<float>(16, 2, 1, 1, 0).uses_direct());
+  CHECK_FALSE(nn::Conv2d<float>(3, 64, 7, 2, 3).uses_direct());
+  nn::Conv2d<float> forced(16, 2, 3, 1, 1);
+  forced.algorithm = nn::ConvAlgorithm::im2col;
+  CHECK_FALSE(forced.uses_direct());
+  forced.algorithm = nn::ConvAlgorithm::winograd;
+  CHECK_FALSE(forced.uses_direct());
+  nn::Conv2d<float> wide(64, 64, 3, 1, 1);
+  wide.algorithm = nn::ConvAlgorithm::direct;
+  CHECK(wide.uses_direct());
+  CHECK(wide.winograd_tile(4, 32, 104) == 0);
+}
+
 #ifdef _OPENMP
-// Winograd's GEMMs are split over ξ, each serial, so 1 and 2 threads give the same bytes even at
-// the top level (where an im2col GEMM would be Eigen's parallel product).
-TEST_CASE("Winograd convolution gives the same bytes with 1 and 2 threads", "[nn][conv][winograd]") {
+// Winograd's GEMMs are split over ξ, each serial, and the direct path computes every value on one
+// thread, so 1 and 2 threads give the same bytes even at the top level.
+TEST_CASE("Winograd and direct convolution give the same bytes with 1 and 2 threads", "[nn][conv][winograd]") {
   Rng rng(79);
   nn::Conv2d<float> conv(32, 48, 3, 1, 1, true, nn::Padding::reflect);
   for (Index i = 0; i < conv.weight.value.size(); ++i) conv.weight.value.data()[i] = float(rng.uniform(-0.1, 0.1));
   Tensor4<float> x(3, 32, 21, 34), dy(3, 48, 21, 34);
   for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-1, 1));
   for (Index i = 0; i < dy.size(); ++i) dy.data()[i] = float(rng.uniform(-1, 1));
-  for (auto algo : {nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4}) {
+  for (auto algo : {nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4, nn::ConvAlgorithm::direct}) {
   conv.algorithm = algo;
-  REQUIRE(conv.uses_winograd(3, 21, 34));
+  REQUIRE((conv.uses_winograd(3, 21, 34) || conv.uses_direct()));
   std::vector<std::vector<float>> runs;
   const int saved = omp_get_max_threads();
   for (int threads : {1, 2}) {
@@ -772,6 +797,7 @@ TEST_CASE("one im2col scratch shared by convs of different sizes", "[nn][conv]")
   Rng rng(37);
   nn::Conv2d<double> a(3, 4, 3, 1, 1, true), b(4, 2, 3, 2, 1, false, nn::Padding::reflect), c(4, 4, 7, 2, 3);
   for (auto* conv : {&a, &b, &c}) fill_uniform(conv->weight.value, rng);
+  a.algorithm = nn::ConvAlgorithm::im2col;  // 4 output channels would take the direct path, which needs no scratch
   Tensor4<double> x(2, 3, 9, 11);
   fill_uniform(x, rng);
   // Each conv with its own scratch, then all three through one scratch: the same values.

@@ -1,7 +1,8 @@
 // Conv2d. The 3×3 stride-1 pad-1 convolutions with enough channels and pixels run Winograd
 // F(4×4, 3×3) (nn/winograd_f4.hpp: 4× fewer multiplications) on inputs at least 8×48, else
 // F(2×2, 3×3) (nn/winograd.hpp: 2.25×), their GEMMs split over the threads, results
-// independent of the thread count; every other shape, and any conv whose
+// independent of the thread count; those with at most 4 output channels (the DepthNet's heads)
+// sum their taps directly (nn/conv_direct.hpp); every other shape, and any conv whose
 // `algorithm` says so, runs im2col + GEMM (Eigen::Map over the row-major buffers), over chunks
 // of the batch:
 //   forward:  cols = im2col(x_b0 … x_b1)  // [Cin·k·k, n·Ho·Wo], item j in columns [j·P, (j+1)·P)
@@ -34,6 +35,7 @@
 #include "coprou/core/error.hpp"
 #include "coprou/core/parallel.hpp"
 #include "coprou/core/tensor.hpp"
+#include "coprou/nn/conv_direct.hpp"
 #include "coprou/nn/gemm.hpp"
 #include "coprou/nn/param.hpp"
 #include "coprou/nn/winograd.hpp"
@@ -53,10 +55,14 @@ enum class Padding { zeros, reflect };
 /// weights above all: 16 or 36·Cin·Cout values per call) cost more than the multiplications
 /// they save (bench/README.md, `coprou-bench conv`). All agree to rounding
 /// (tests/test_nn_layers.cpp: 1e-12 in double).
-enum class ConvAlgorithm { automatic, im2col, winograd, winograd4 };
+/// `direct` (3×3, stride 1, padding 1 only; nn/conv_direct.hpp) sums the taps over padded rows;
+/// `automatic` takes it for at most kDirectMaxOutChannels output channels (the DepthNet's 2-channel
+/// heads), where im2col's columns cost far more than its GEMM of so few rows.
+enum class ConvAlgorithm { automatic, im2col, winograd, winograd4, direct };
 constexpr Index kWinogradMinChannels = 8;
 constexpr Index kWinogradMinPixels = 512;
 constexpr Index kWinograd4MinHeight = 8, kWinograd4MinWidth = 48;
+constexpr Index kDirectMaxOutChannels = direct::kMaxOutChannels;
 
 /// What `automatic` means for every Conv2d of the process (default: automatic itself, i.e. the
 /// rule above); coprou-bench's `--conv im2col` sets it to time the two against each other. Set it
@@ -157,6 +163,12 @@ class Conv2d {
   }
   /// Whether a call on an input of B×H×W runs Winograd, of either tile.
   bool uses_winograd(Index B, Index H, Index W) const { return winograd_tile(B, H, W) != 0; }
+  /// Whether a call runs the direct 3×3 path (the rule depends on the shapes only).
+  bool uses_direct() const {
+    if (!winograd_applies()) return false;
+    const ConvAlgorithm a = algorithm == ConvAlgorithm::automatic ? default_conv_algorithm() : algorithm;
+    return a == ConvAlgorithm::direct || (a == ConvAlgorithm::automatic && out_channels <= kDirectMaxOutChannels);
+  }
 
   /// Column entries a chunk of batch items may fill (at least one whole item is always taken);
   /// 4 Mi scalars by default. Results do not depend on it beyond float rounding.
@@ -178,6 +190,9 @@ class Conv2d {
           "Conv2d: reflection padding ", padding, " needs an input larger than ", H, "x", W);
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
     ensure_shape(y, {B, out_channels, Ho, Wo});
+    if (uses_direct())
+      return direct::forward(x, weight.value.data(), has_bias ? bias.value.data() : nullptr, out_channels,
+                             pad_mode == Padding::reflect, y);
     if (const int tile = winograd_tile(B, H, W)) return forward_winograd(tile, x, y, scratch);
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
     const Index n = chunk_items(B, K * P);
@@ -221,6 +236,7 @@ class Conv2d {
     expect_shape(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
     if (dx && !dx_add) ensure_shape(*dx, {B, in_channels, H, W});
     if (dx) expect_shape(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
+    if (uses_direct()) return backward_direct(x, dy, dx, dx_add);
     if (const int tile = winograd_tile(B, H, W)) return backward_winograd(tile, x, dy, dx, dx_add, scratch);
     if (dx && !dx_add) dx->setZero();
     ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
@@ -307,16 +323,26 @@ class Conv2d {
     }
   }
 
+  void bias_gradient_add(const Tensor4<T>& dy) {
+    const Index B = dy.dimension(0), P = dy.dimension(2) * dy.dimension(3);
+    for (Index o = 0; o < out_channels; ++o)
+      for (Index b = 0; b < B; ++b)
+        bias.grad(o) += Eigen::Map<const Eigen::Matrix<T, Eigen::Dynamic, 1>>(dy.data() + (b * out_channels + o) * P, P).sum();
+  }
+
+  void backward_direct(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, bool dx_add) {
+    const bool reflect = pad_mode == Padding::reflect;
+    if (has_bias) bias_gradient_add(dy);
+    direct::weight_gradient_add(x, dy, reflect, weight.grad.data());
+    if (dx) direct::input_gradient(dy, weight.value.data(), in_channels, reflect, *dx, dx_add);
+  }
+
   void backward_winograd(int tile, const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, bool dx_add,
                          ConvScratch<T>& scratch) {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3), Ci = in_channels, Co = out_channels;
     const Index taps = winograd_taps(tile), Tt = winograd_tiles(tile, H, W), n = winograd_chunk(tile, B, H, W);
-    const Index P = H * W;
     const bool reflect = pad_mode == Padding::reflect, f4 = tile == 4;
-    if (has_bias)
-      for (Index o = 0; o < Co; ++o)
-        for (Index b = 0; b < B; ++b)
-          bias.grad(o) += Eigen::Map<const Eigen::Matrix<T, Eigen::Dynamic, 1>>(dy.data() + (b * Co + o) * P, P).sum();
+    if (has_bias) bias_gradient_add(dy);
     T* U = scratch.winograd_u(taps * Co * Ci);
     T* dU = scratch.winograd_du(taps * Co * Ci);
     if (f4)
