@@ -38,9 +38,9 @@
 // bench/vit_torch.py does both in PyTorch.
 //   coprou-bench conv [--batch 4 --in 64 --out 64 --width 104 --height 32] [--reflect 0] [--repeats 5]
 // conv: one 3×3 stride-1 pad-1 convolution, forward and backward (dx, dW, db).
-// Every subcommand takes `--conv auto|im2col|winograd`: how the 3×3 stride-1 convolutions run
-// (nn::default_conv_algorithm; auto = Winograd where nn::Conv2d's rule picks it). The JSON
-// object names it as "conv".
+// Every subcommand takes `--conv auto|im2col|winograd|winograd4|direct`: how the 3×3 stride-1
+// convolutions run (nn::default_conv_algorithm; auto = nn::Conv2d's rule). The JSON object names
+// it as "conv".
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -146,6 +146,7 @@ void report(const std::string& name, long batch, long width, long height, int th
   j["conv"] = conv == nn::ConvAlgorithm::im2col      ? "im2col"
               : conv == nn::ConvAlgorithm::winograd  ? "winograd"
               : conv == nn::ConvAlgorithm::winograd4 ? "winograd4"
+              : conv == nn::ConvAlgorithm::direct    ? "direct"
                                                      : "auto";
 #ifdef EIGEN_USE_BLAS
   j["blas"] = true;
@@ -637,13 +638,14 @@ int conv(int argc, char** argv) {
 void apply_conv_option(int& argc, char** argv) {
   for (int i = 2; i < argc; ++i) {
     if (std::string(argv[i]) != "--conv") continue;
-    if (i + 1 >= argc) fail("--conv expects auto, im2col, winograd or winograd4");
+    if (i + 1 >= argc) fail("--conv expects auto, im2col, winograd, winograd4 or direct");
     const std::string v = argv[i + 1];
     if (v == "auto") nn::default_conv_algorithm() = nn::ConvAlgorithm::automatic;
     else if (v == "im2col") nn::default_conv_algorithm() = nn::ConvAlgorithm::im2col;
     else if (v == "winograd") nn::default_conv_algorithm() = nn::ConvAlgorithm::winograd;
     else if (v == "winograd4") nn::default_conv_algorithm() = nn::ConvAlgorithm::winograd4;
-    else fail("--conv expects auto, im2col, winograd or winograd4, not '", v, "'");
+    else if (v == "direct") nn::default_conv_algorithm() = nn::ConvAlgorithm::direct;
+    else fail("--conv expects auto, im2col, winograd, winograd4 or direct, not '", v, "'");
     for (int k = i; k + 2 < argc; ++k) argv[k] = argv[k + 2];
     argc -= 2;
     return;
@@ -671,7 +673,7 @@ int main(int argc, char** argv) {
       "       coprou-bench conv [--batch 4 --in 64 --out 64 --width 104 --height 32] [--reflect 0] [--repeats 5]\n"
       "                         [--threads 2]\n"
       "       coprou-bench machine [--mib 256] [--n 2048] [--repeats 9] [--threads 2]\n"
-      "every subcommand: [--conv auto|im2col|winograd]   (how the 3x3 stride-1 convolutions run)\n";
+      "every subcommand: [--conv auto|im2col|winograd|winograd4|direct]   (how the 3x3 stride-1 convolutions run)\n";
   if (argc < 2 || std::string(argv[1]) == "--help") {
     std::cout << usage;
     return argc < 2 ? 1 : 0;

@@ -224,7 +224,7 @@ TEST_CASE("Conv2d over chunks of the batch equals one item at a time", "[nn][con
 // The Winograd path against im2col (the oracle) on the shapes where tiles and padding meet:
 // odd and even sizes (tiles past the edge), sizes 1 and 2 (reflection replicates / reflects onto
 // the only other cell), chunks of one item and of the whole batch, with and without dx.
-TEST_CASE("Winograd F(2x2,3x3), F(4x4,3x3) and the direct path equal im2col, forward and backward", "[nn][conv][winograd]") {
+TEST_CASE("Winograd F(2x2,3x3), F(4x4,3x3) and direct equal im2col, forward and backward", "[nn][conv][winograd]") {
   Rng rng(77);
   const std::vector<std::pair<Index, Index>> sizes = {{1, 1}, {1, 5}, {2, 2}, {2, 3}, {3, 1},
                                                        {5, 4}, {4, 7}, {7, 6}, {8, 8}, {9, 10}, {6, 13}};

@@ -325,9 +325,9 @@ class Conv2d {
 
   void bias_gradient_add(const Tensor4<T>& dy) {
     const Index B = dy.dimension(0), P = dy.dimension(2) * dy.dimension(3);
+    using Vec = Eigen::Map<const Eigen::Matrix<T, Eigen::Dynamic, 1>>;
     for (Index o = 0; o < out_channels; ++o)
-      for (Index b = 0; b < B; ++b)
-        bias.grad(o) += Eigen::Map<const Eigen::Matrix<T, Eigen::Dynamic, 1>>(dy.data() + (b * out_channels + o) * P, P).sum();
+      for (Index b = 0; b < B; ++b) bias.grad(o) += Vec(dy.data() + (b * out_channels + o) * P, P).sum();
   }
 
   void backward_direct(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, bool dx_add) {
