@@ -33,6 +33,14 @@ BENCHES = {
                        ["train_step_torch.py", "train-step", "--batch", "4", "--width", "416", "--height", "128",
                         "--depth-width", "1", "--pose-width", "1", "--preset", "coprou-official", "--scales", "1",
                         "--repeats", "3"]),
+    # The same step where the loss reaches every call: coprou-official's 5 % masked-mean rule fails
+    # on this scene from random weights, so neither side runs the PoseNet's backward above
+    # (skipped_backward_calls 4); coprou-paper's plain means give every call a gradient.
+    "train-step-416-paper": (["train-step", "--batch", "4", "--width", "416", "--height", "128", "--depth-width",
+                              "1", "--pose-width", "1", "--preset", "coprou-paper", "--scales", "1", "--repeats", "3"],
+                             ["train_step_torch.py", "train-step", "--batch", "4", "--width", "416", "--height", "128",
+                              "--depth-width", "1", "--pose-width", "1", "--preset", "coprou-paper", "--scales", "1",
+                              "--repeats", "3"]),
     "depthnet-train": (["depthnet-train", "--batch", "12", "--width", "192", "--height", "64", "--repeats", "5"],
                        ["train_step_torch.py", "depthnet-train", "--batch", "12", "--width", "192", "--height", "64",
                         "--repeats", "5"]),
@@ -128,15 +136,15 @@ def main():
                 speedups[n].append(base["median_ms"] / ours["median_ms"])
                 extra = "  coprou %s %9.1f ms (%.2fx)" % (" ".join(baseline), base["median_ms"], speedups[n][-1])
                 record["coprou_baseline"] = base
-            print("round %d  %-18s coprou %9.1f ms  pytorch %9.1f ms  pytorch/coprou %5.2f  load %.2f%s"
+            print("round %d  %-20s coprou %9.1f ms  pytorch %9.1f ms  pytorch/coprou %5.2f  load %.2f%s"
                   % (r + 1, n, ours["median_ms"], theirs["median_ms"], ratio, load, extra), flush=True)
             records.append(record)
     print("median over %d rounds, %d threads:" % (a.rounds, a.threads))
     for n in names:
-        print("  %-18s pytorch/coprou %5.2f  (rounds: %s)" % (n, statistics.median(ratios[n]),
+        print("  %-20s pytorch/coprou %5.2f  (rounds: %s)" % (n, statistics.median(ratios[n]),
                                                             " ".join("%.2f" % x for x in ratios[n])))
         if baseline:
-            print("  %-18s speed-up over %s %5.2f  (rounds: %s)" % (
+            print("  %-20s speed-up over %s %5.2f  (rounds: %s)" % (
                 n, " ".join(baseline), statistics.median(speedups[n]), " ".join("%.2f" % x for x in speedups[n])))
     if a.json:
         with open(a.json, "w") as f:

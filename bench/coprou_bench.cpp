@@ -22,6 +22,7 @@
 // references, PoseNet on the 4 pairs, the objective, backward) and one AdamW update. With
 // `--phases 1` the JSON object also has "phases_ms": the medians of its four parts, timed one by
 // one (forward: the networks and the objective; objective_backward; networks_backward; optimizer).
+// With `--layers 1` it has "conv_layers": each Conv2d shape's forward and backward ms per step.
 //   coprou-bench depthnet-train [--batch 12 --width 192 --height 64] [--depth-width 1] [--repeats 5]
 // depthnet-train: zero the gradients, a training-mode DepthNet forward of [B,3,H,W], the loss
 // ½|out₀|² over the finest output's two channels, backward, one AdamW update.
@@ -423,9 +424,51 @@ int loss(int argc, char** argv) {
   return 0;
 }
 
+// `--layers 1`: every Conv2d call timed by shape and path (nn::ConvTimes), the warm-up run left
+// out; report() adds "conv_layers" (per timed run, the slowest first) and "conv_ms" (their sum:
+// thread time, so with two network threads up to twice the wall time).
+class LayerTimes {
+ public:
+  explicit LayerTimes(const std::map<std::string, std::string>& a) : on_(a.count("layers") && get_switch(a, "layers")) {
+    if (on_) nn::conv_times() = &times_;
+  }
+  ~LayerTimes() {
+    if (on_) nn::conv_times() = nullptr;
+  }
+  /// At the start of each run: the first timed run (after the warm-up) starts from zero.
+  void next_run() {
+    if (on_ && run_++ == 1) times_.clear();
+  }
+  void report(nlohmann::ordered_json& extra, int repeats) const {
+    if (!on_) return;
+    std::vector<std::pair<const nn::ConvTimes::Key*, const nn::ConvTimes::Row*>> rows;
+    for (const auto& r : times_.rows) rows.emplace_back(&r.first, &r.second);
+    auto total = [](const nn::ConvTimes::Row* r) { return r->forward_ms + r->backward_ms; };
+    std::sort(rows.begin(), rows.end(), [&](const auto& x, const auto& y) { return total(x.second) > total(y.second); });
+    nlohmann::ordered_json list = nlohmann::ordered_json::array();
+    double sum = 0;
+    for (const auto& [k, r] : rows) {
+      const double n = repeats;
+      list.push_back({{"path", k->path}, {"in", k->in}, {"out", k->out}, {"kernel", k->kernel}, {"stride", k->stride},
+                      {"batch", k->batch}, {"height", k->height}, {"width", k->width},
+                      {"forward_ms", std::round(r->forward_ms / n * 100) / 100},
+                      {"backward_ms", std::round(r->backward_ms / n * 100) / 100},
+                      {"forward_calls", r->forward_calls / n}, {"backward_calls", r->backward_calls / n}});
+      sum += total(r) / n;
+    }
+    extra["conv_ms"] = std::round(sum * 10) / 10;
+    extra["conv_layers"] = list;
+  }
+
+ private:
+  bool on_;
+  int run_ = 0;
+  nn::ConvTimes times_;
+};
+
 int train_step(int argc, char** argv) {
   const auto a = parse(argc, argv, {"batch", "width", "height", "depth-width", "pose-width", "preset", "scales",
-                                    "repeats", "threads", "fused", "concurrent", "phases"});
+                                    "repeats", "threads", "fused", "concurrent", "phases", "layers", "skip-zero"});
   const long B = get(a, "batch", 4), W = get(a, "width", 104), H = get(a, "height", 32);
   const double dw = get_real(a, "depth-width", 0.25), pw = get_real(a, "pose-width", 0.25);
   const int threads = set_threads(get(a, "threads", 2));
@@ -448,13 +491,16 @@ int train_step(int argc, char** argv) {
   in.intrinsics = &K;
   train::TrainStep<float> step(cfg);
   step.concurrent_networks = get_switch(a, "concurrent");
+  step.skip_zero_gradient_calls = get_switch(a, "skip-zero");
   nn::AdamW<float> opt = bench::adamw();
   const bool phases = a.count("phases") && get_switch(a, "phases");
   // --phases 1: the step's four parts timed one by one (TrainStep::run is the first three)
   const int repeats = static_cast<int>(get(a, "repeats", 5));
   std::array<std::vector<double>, 4> part_ms;
   for (auto& v : part_ms) v.reserve(static_cast<size_t>(repeats) + 1);
+  LayerTimes layers(a);
   const auto ms = time_runs(1, repeats, [&] {
+    layers.next_run();
     if (!phases) {
       step.run(model, in);
       opt.step(model);
@@ -482,6 +528,7 @@ int train_step(int argc, char** argv) {
   extra["scales"] = cfg.scales;
   extra["fused"] = cfg.fused;
   extra["concurrent"] = step.concurrent_networks;
+  extra["skipped_backward_calls"] = step.skipped_calls();  // of the last run: calls no gradient reached
   if (phases) {
     const char* names[4] = {"forward", "objective_backward", "networks_backward", "optimizer"};
     nlohmann::ordered_json p;
@@ -491,6 +538,7 @@ int train_step(int argc, char** argv) {
     }
     extra["phases_ms"] = p;
   }
+  layers.report(extra, repeats);
   report("train-step", B, W, H, threads, ms, extra);
   return 0;
 }
@@ -663,7 +711,7 @@ int main(int argc, char** argv) {
       "                         [--inputs DIR] [--repeats 5] [--threads 2]\n"
       "       coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]\n"
       "                               [--preset coprou-paper] [--scales 3] [--fused 1|0] [--concurrent 1|0]\n"
-      "                               [--phases 0|1]\n"
+      "                               [--skip-zero 1|0] [--phases 0|1] [--layers 0|1]\n"
       "                               [--repeats 5] [--threads 2]\n"
       "       coprou-bench depthnet-train [--batch 12 --width 192 --height 64] [--depth-width 1] [--repeats 5]\n"
       "                                   [--threads 2]\n"

@@ -5,6 +5,7 @@ median_ms, like coprou-bench.
 
   train_step_torch.py train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]
                                  [--preset coprou-paper] [--scales 3] [--threads 2] [--repeats 5]
+                                 [--phases 1]
       coprou's train::TrainStep::run (include/coprou/train/step.hpp) + one AdamW step:
       zero the gradients; the DepthNet in training mode on the target, then on each of the two
       references (separate calls: separate BatchNorm statistics); D = 1/(10 s + 0.01) and
@@ -43,7 +44,9 @@ coprou::Rng(5)), K with fx = fy = 0.58 W, cx = W/2, cy = H/2.
 import argparse
 import json
 import os
+import statistics
 import sys
+import time
 
 import torch
 import torch.nn as nn
@@ -262,16 +265,40 @@ def depth_sigma(out0):
     return 1.0 / (10.0 * out0[:, 0:1] + 0.01), out0[:, 1:2]
 
 
-def train_step(depth_net, pose_net, opt, cfg, tgt, refs, K):
+def train_step(depth_net, pose_net, opt, cfg, tgt, refs, K, laps=None):
     """train::TrainStep::run + the optimiser step; returns the objective's values."""
     opt.zero_grad()
-    v = forward_backward(depth_net, pose_net, cfg, tgt, refs, K)
+    v = forward_backward(depth_net, pose_net, cfg, tgt, refs, K, laps)
     opt.step()
+    if laps:
+        laps("optimizer")
     return v
 
 
-def forward_backward(depth_net, pose_net, cfg, tgt, refs, K):
-    """Steps 2-5 of train::TrainStep::run: networks, objective, backward (gradients accumulate)."""
+class Laps:
+    """The parts of each step in ms (`--phases 1`): forward (zeroing the gradients, the networks
+    and the objective), backward (autograd through the objective and both networks), and
+    the optimizer. coprou-bench's phases_ms splits the backward in two."""
+
+    def __init__(self):
+        self.ms = {"forward": [], "backward": [], "optimizer": []}
+        self.t = None
+
+    def start(self):
+        self.t = time.perf_counter()
+
+    def __call__(self, part):
+        now = time.perf_counter()
+        self.ms[part].append((now - self.t) * 1000.0)
+        self.t = now
+
+    def medians(self):  # the warm-up run left out
+        return {k: round(statistics.median(v[1:]), 3) for k, v in self.ms.items()}
+
+
+def forward_backward(depth_net, pose_net, cfg, tgt, refs, K, laps=None):
+    """Steps 2-5 of train::TrainStep::run: networks, objective, backward (gradients accumulate).
+    `laps`, when given, is called after the forward (networks and objective) and after backward."""
     depth_net.train()
     pose_net.train()
     depths, sigmas = [], []
@@ -289,7 +316,11 @@ def forward_backward(depth_net, pose_net, cfg, tgt, refs, K):
     if not obj.uses_sigma(cfg):
         inp["tgt_sigma"], inp["ref_sigmas"] = None, []
     v = obj.objective(cfg, inp)
+    if laps:
+        laps("forward")
     v["total"].backward()
+    if laps:
+        laps("backward")
     v["depths"], v["sigmas"], v["poses"], v["poses_inv"] = depths, sigmas, poses, poses_inv
     return v
 
@@ -311,10 +342,19 @@ def cmd_train_step(a):
     tgt, r0, r1 = bench_images(B, H, W, 5)
     K = torch.from_numpy(obj.bench_intrinsics(B, H, W))
     opt = make_opt(list(pose_net.parameters()) + list(depth_net.parameters()))
-    ms = obj.timed(lambda: train_step(depth_net, pose_net, opt, cfg, tgt, [r0, r1], K), 1, a.repeats)
-    return obj.timing_report("train-step", B, W, H, a.threads, ms,
-                             {"depth_width": dw, "pose_width": pw, "preset": cfg["preset"],
-                              "scales": cfg["scales"], "torch": torch.__version__})
+    laps = Laps() if a.phases else None
+
+    def step():
+        if laps:
+            laps.start()
+        train_step(depth_net, pose_net, opt, cfg, tgt, [r0, r1], K, laps)
+
+    ms = obj.timed(step, 1, a.repeats)
+    extra = {"depth_width": dw, "pose_width": pw, "preset": cfg["preset"], "scales": cfg["scales"],
+             "torch": torch.__version__}
+    if laps:
+        extra["phases_ms"] = laps.medians()
+    return obj.timing_report("train-step", B, W, H, a.threads, ms, extra)
 
 
 def cmd_depthnet_train(a):
@@ -498,6 +538,8 @@ def main(argv=None):
     p.add_argument("--scales", type=int)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--phases", type=int, choices=[0, 1], default=0,
+                   help="train-step: also the medians of its parts (phases_ms)")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     if a.bench == "check-arch":

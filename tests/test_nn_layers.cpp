@@ -7,7 +7,9 @@
 #include <cstring>
 #include <functional>
 #include <limits>
+#include <map>
 #include <numeric>
+#include <string>
 #include <vector>
 
 #include "coprou/core/rng.hpp"
@@ -360,6 +362,59 @@ TEST_CASE("automatic picks Winograd only for 3x3 stride 1 pad 1 with enough chan
   CHECK_FALSE(nn::Conv2d<float>(64, 64, 3, 1, 1).uses_winograd(4, 32, 104));
   CHECK_FALSE(nn::Conv2d<float>(16, 2, 3, 1, 1).uses_direct());
   nn::default_conv_algorithm() = nn::ConvAlgorithm::automatic;
+}
+
+TEST_CASE("ConvTimes counts every call by shape and path, and changes no value", "[nn][conv][timing]") {
+  Rng rng(81);
+  nn::Conv2d<float> head(16, 2, 3, 1, 1, true, nn::Padding::reflect), body(8, 8, 3, 1, 1), stem(3, 8, 7, 2, 3);
+  for (auto* c : {&head, &body, &stem})
+    for (Index i = 0; i < c->weight.value.size(); ++i) c->weight.value.data()[i] = float(rng.uniform(-0.2, 0.2));
+  Tensor4<float> xh(2, 16, 9, 12), xb(2, 8, 16, 32), xs(2, 3, 16, 20);
+  for (auto* x : {&xh, &xb, &xs})
+    for (Index i = 0; i < x->size(); ++i) x->data()[i] = float(rng.uniform(-1, 1));
+  auto run = [&](std::vector<float>& out) {
+    out.clear();
+    for (auto p : {std::make_pair(&head, &xh), std::make_pair(&body, &xb), std::make_pair(&stem, &xs)}) {
+      nn::zero_grad<float>(*p.first);
+      nn::ConvScratch<float> scratch;
+      Tensor4<float> y, dx;
+      p.first->forward(*p.second, y, scratch);
+      p.first->backward(*p.second, y, &dx, scratch, false);
+      p.first->backward(*p.second, y, nullptr, scratch);
+      out.insert(out.end(), y.data(), y.data() + y.size());
+      out.insert(out.end(), dx.data(), dx.data() + dx.size());
+      out.insert(out.end(), p.first->weight.grad.data(), p.first->weight.grad.data() + p.first->weight.grad.size());
+    }
+  };
+  std::vector<float> plain, timed, after;
+  run(plain);
+  nn::ConvTimes times;
+  nn::conv_times() = &times;
+  run(timed);
+  nn::conv_times() = nullptr;
+  const auto rows = times.rows;
+  run(after);
+  CHECK(timed == plain);
+  CHECK(after == plain);
+  CHECK(times.rows.size() == 3);  // nothing added once unset
+  std::map<std::string, nn::ConvTimes::Key> by_path;
+  for (const auto& r : rows) {
+    by_path[r.first.path] = r.first;
+    CHECK(r.second.forward_calls == 1);
+    CHECK(r.second.backward_calls == 2);
+    CHECK(r.second.forward_ms >= 0);
+    CHECK(r.second.backward_ms >= 0);
+  }
+  REQUIRE(by_path.count("direct"));
+  REQUIRE(by_path.count("winograd2"));  // 8 channels, 16×32: F(2×2) (F(4×4) from 48 columns)
+  REQUIRE(by_path.count("im2col"));
+  CHECK(by_path["direct"].in == 16);
+  CHECK(by_path["direct"].out == 2);
+  CHECK(by_path["direct"].height == 9);
+  CHECK(by_path["direct"].width == 12);
+  CHECK(by_path["im2col"].kernel == 7);
+  CHECK(by_path["im2col"].stride == 2);
+  CHECK(by_path["im2col"].batch == 2);
 }
 
 TEST_CASE("automatic picks the direct path for 3x3 stride 1 pad 1 with at most 4 output channels", "[nn][conv]") {

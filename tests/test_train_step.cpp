@@ -579,3 +579,48 @@ TEST_CASE("train step shared with network copies: same bytes on 1 and 2 threads,
   }));
   CHECK(i == split.size());
 }
+
+TEST_CASE("a network call whose output gradient is zero everywhere is skipped: the same gradients", "[train]") {
+  // coprou-paper's plain masked means: on this scene every call gets a gradient. Then the poses'
+  // gradients and the last frame's (its call runs on the DepthNet copy) are zeroed by hand, as
+  // when a failed masked-mean rule drops the photometric and geometry terms.
+  auto state = [](bool skip, bool zero, size_t& skipped) {
+    train::VoModel<double> model(0.25, 0.25, 1);
+    train::init_weights(model, 3);
+    Rng rng(12);
+    const Index B = 2, H = 32, W = 64;
+    Tensor4<double> tgt(B, 3, H, W), r0(B, 3, H, W), r1(B, 3, H, W);
+    for (Tensor4<double>* t : {&tgt, &r0, &r1})
+      for (Index i = 0; i < t->size(); ++i) t->data()[i] = rng.uniform(-1, 1);
+    Tensor3<double> K(B, 3, 3);
+    K.setZero();
+    for (Index b = 0; b < B; ++b) K(b, 0, 0) = K(b, 1, 1) = 40, K(b, 0, 2) = 32, K(b, 1, 2) = 16, K(b, 2, 2) = 1;
+    train::StepInputs<double> in;
+    in.tgt = &tgt;
+    in.refs = {&r0, &r1};
+    in.intrinsics = &K;
+    train::TrainStep<double> step(LossConfig::preset_config("coprou-paper"));
+    step.split_min_pixels = 0;  // with the copies
+    step.skip_zero_gradient_calls = skip;
+    step.forward(model, in);
+    step.objective_backward();
+    if (zero) {
+      for (size_t p = 0; p < 4; ++p) step.pose_grad(p / 2, p % 2 == 1).setZero();
+      step.depth_grad(2).setZero();
+      step.sigma_grad(2).setZero();
+    }
+    step.networks_backward(model);
+    skipped = step.skipped_calls();
+    return model_state(model);
+  };
+  size_t skipped = 99;
+  const std::vector<double> full = state(true, false, skipped);
+  CHECK(skipped == 0);
+  const std::vector<double> skipping = state(true, true, skipped);
+  CHECK(skipped == 5);
+  const std::vector<double> running = state(false, true, skipped);
+  CHECK(skipped == 0);
+  REQUIRE(skipping.size() == running.size());
+  CHECK(std::memcmp(skipping.data(), running.data(), skipping.size() * sizeof(double)) == 0);
+  CHECK(skipping != full);  // the zeroed gradients changed something (else this checks nothing)
+}

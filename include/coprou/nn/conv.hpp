@@ -27,7 +27,12 @@
 #pragma once
 
 #include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <map>
+#include <mutex>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include <Eigen/Core>
@@ -71,6 +76,73 @@ inline ConvAlgorithm& default_conv_algorithm() {
   static ConvAlgorithm algorithm = ConvAlgorithm::automatic;
   return algorithm;
 }
+
+/// Per-shape timing of the Conv2d calls of the process (`coprou-bench ... --layers 1`): while
+/// `conv_times()` points at one, every forward and backward call adds its wall time to the row of
+/// its shape and path. Off (null) by default; then a call costs one pointer load. Calls on several
+/// threads at once (a training step's two network threads) add under a mutex, each its own time.
+struct ConvTimes {
+  struct Key {
+    Index in, out, kernel, stride, batch, height, width;  // the call's input B×H×W
+    std::string path;                                       // "im2col", "winograd2", "winograd4", "direct"
+    bool operator<(const Key& o) const {
+      return std::tie(in, out, kernel, stride, batch, height, width, path) <
+             std::tie(o.in, o.out, o.kernel, o.stride, o.batch, o.height, o.width, o.path);
+    }
+  };
+  struct Row {
+    double forward_ms = 0, backward_ms = 0;
+    long forward_calls = 0, backward_calls = 0;
+  };
+  std::map<Key, Row> rows;
+
+  void add(const Key& k, bool backward, double ms) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    Row& r = rows[k];
+    (backward ? r.backward_ms : r.forward_ms) += ms;
+    ++(backward ? r.backward_calls : r.forward_calls);
+  }
+  void clear() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    rows.clear();
+  }
+
+ private:
+  std::mutex mutex_;
+};
+
+/// The process's ConvTimes, or null (set it before the networks run, not while they do).
+inline std::atomic<ConvTimes*>& conv_times() {
+  static std::atomic<ConvTimes*> times{nullptr};
+  return times;
+}
+
+namespace detail {
+// Adds the time from construction to destruction to `times` (when not null).
+class ConvTimer {
+ public:
+  // `key` is called only when timing is on.
+  template <typename KeyFn>
+  ConvTimer(ConvTimes* times, KeyFn&& key, bool backward) : times_(times), backward_(backward) {
+    if (!times_) return;
+    key_ = key();
+    start_ = std::chrono::steady_clock::now();
+  }
+  ~ConvTimer() {
+    if (times_)
+      times_->add(key_, backward_,
+                  std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start_).count());
+  }
+  ConvTimer(const ConvTimer&) = delete;
+  ConvTimer& operator=(const ConvTimer&) = delete;
+
+ private:
+  ConvTimes* times_;
+  ConvTimes::Key key_;
+  bool backward_;
+  std::chrono::steady_clock::time_point start_;
+};
+}  // namespace detail
 
 template <typename T>
 using RowMatrix = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
@@ -163,6 +235,12 @@ class Conv2d {
   }
   /// Whether a call on an input of B×H×W runs Winograd, of either tile.
   bool uses_winograd(Index B, Index H, Index W) const { return winograd_tile(B, H, W) != 0; }
+  /// The ConvTimes row of a call on an input of B×H×W.
+  ConvTimes::Key timing_key(Index B, Index H, Index W) const {
+    const int tile = uses_direct() ? 0 : winograd_tile(B, H, W);
+    const char* path = uses_direct() ? "direct" : tile == 4 ? "winograd4" : tile == 2 ? "winograd2" : "im2col";
+    return {in_channels, out_channels, kernel, stride, B, H, W, path};
+  }
   /// Whether a call runs the direct 3×3 path (the rule depends on the shapes only).
   bool uses_direct() const {
     if (!winograd_applies()) return false;
@@ -189,6 +267,8 @@ class Conv2d {
     check(pad_mode == Padding::zeros || ((padding < H || H == 1) && (padding < W || W == 1)),
           "Conv2d: reflection padding ", padding, " needs an input larger than ", H, "x", W);
     const Index Ho = out_size(H), Wo = out_size(W), K = in_channels * kernel * kernel, P = Ho * Wo;
+    const detail::ConvTimer timer(conv_times().load(std::memory_order_relaxed), [&] { return timing_key(B, H, W); },
+                                  false);
     ensure_shape(y, {B, out_channels, Ho, Wo});
     if (uses_direct())
       return direct::forward(x, weight.value.data(), has_bias ? bias.value.data() : nullptr, out_channels,
@@ -236,6 +316,8 @@ class Conv2d {
     expect_shape(dy, {B, out_channels, Ho, Wo}, "Conv2d backward: dy");
     if (dx && !dx_add) ensure_shape(*dx, {B, in_channels, H, W});
     if (dx) expect_shape(*dx, {B, in_channels, H, W}, "Conv2d backward: dx");
+    const detail::ConvTimer timer(conv_times().load(std::memory_order_relaxed), [&] { return timing_key(B, H, W); },
+                                  true);
     if (uses_direct()) return backward_direct(x, dy, dx, dx_add);
     if (const int tile = winograd_tile(B, H, W)) return backward_winograd(tile, x, dy, dx, dx_add, scratch);
     if (dx && !dx_add) dx->setZero();

@@ -35,6 +35,7 @@
 // set `split_min_pixels` above the batch's pixels to go without, `release_copies()` frees them.
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <exception>
 #include <type_traits>
@@ -83,7 +84,16 @@ class TrainStep {
   /// Steps whose target has fewer than this many pixels over the batch (B·H·W) run without the
   /// copies: the DepthNet calls on one thread, the PoseNet calls on the other (see the header).
   Index split_min_pixels = Index(1) << 15;
+  /// Skips the backward of a network call whose output gradient is exactly zero everywhere (a
+  /// pair whose pose the objective did not reach: with the masked-mean rule failing, as on the
+  /// first steps from random weights, the photometric and geometry terms are dropped). Such a call
+  /// would add exact zeros to the parameter gradients (activations finite), so the gradients are
+  /// the same bits; it is what PyTorch's autograd does, which never runs the part of the graph
+  /// the loss does not reach. Off: every call runs backward.
+  bool skip_zero_gradient_calls = true;
   Objective<T>& objective() { return objective_; }
+  /// After `networks_backward`: how many network calls it skipped (skip_zero_gradient_calls).
+  size_t skipped_calls() const { return skipped_calls_; }
   /// Frees the network copies (a later step that needs them makes them again).
   void release_copies() {
     depth_copy_.release();
@@ -185,8 +195,16 @@ class TrainStep {
   /// parameter gradients (accumulated over the DepthNet's frames and the PoseNet's pairs).
   void networks_backward(Model& model) {
     const bool with_sigma = objective_.config().uses_sigma();
+    // which calls run backward: decided before the threads start, from the output gradients
+    for (auto& fr : frames_)
+      fr.skip = skip_zero_gradient_calls && all_zero(fr.d_depth) && (!with_sigma || all_zero(fr.d_sigma));
+    for (auto& p : pairs_) p.skip = skip_zero_gradient_calls && all_zero(p.d_pose);
+    skipped_calls_ = 0;
+    for (const auto& fr : frames_) skipped_calls_ += fr.skip;
+    for (const auto& p : pairs_) skipped_calls_ += p.skip;
     auto depth_backward = [&](size_t f, DepthNetwork& net, int thread) {
       Frame& fr = frames_[f];
+      if (fr.skip) return;
       Tensor4<T>& d_out = d_out_[thread];
       resize_zero(d_out, dims_of(output(fr.cache)));
       if (with_sigma && sigma_grad_scale != 1.0) {
@@ -201,6 +219,7 @@ class TrainStep {
     };
     auto pose_backward = [&](size_t i, nn::PoseNet<T>& net) {
       Pair& p = pairs_[i];
+      if (p.skip) return;
       net.backward(p.input, p.d_pose, nullptr, p.cache);
     };
     run_calls(model, depth_backward, pose_backward);
@@ -288,17 +307,24 @@ class TrainStep {
     const std::array<Tensor4<T>, 4>* features = nullptr;  // VitVoModel
     DepthCache cache;
     Tensor4<T> depth, sigma, d_depth, d_sigma;  // [B,1,H,W]
+    bool skip = false;                          // this step's backward skips the call
   };
   struct Pair {
     Tensor4<T> input;  // [B,6,H,W]
     nn::PoseNetCache<T> cache;
     Tensor2<T> d_pose;  // [B,6]
+    bool skip = false;
   };
+  template <typename Tn>
+  static bool all_zero(const Tn& t) {
+    return std::all_of(t.data(), t.data() + t.size(), [](T v) { return v == T(0); });
+  }
   Objective<T> objective_;
   std::vector<Frame> frames_;
   std::vector<Pair> pairs_;
   NetworkReplica<T, DepthNetwork> depth_copy_;
   NetworkReplica<T, nn::PoseNet<T>> pose_copy_;
+  size_t skipped_calls_ = 0;
   bool split_ = false;  // this step's calls shared with the copies (concurrent_networks when it began)
   Tensor4<T> d_out_[2];  // [B,2,H,W], d of head 0 for the DepthNet calls on thread 0 and on thread 1
 };
