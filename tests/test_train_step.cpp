@@ -512,6 +512,27 @@ std::vector<double> model_state(train::VoModel<T>& m) {
   return out;
 }
 
+// Three frames of uniform noise, B = 2, 32×64, with a fixed K, as StepInputs that point into it.
+template <typename T>
+struct SmallScene {
+  static constexpr Index B = 2, H = 32, W = 64;
+  Tensor4<T> tgt, r0, r1;
+  Tensor3<T> K;
+  train::StepInputs<T> in;
+  explicit SmallScene(uint64_t seed) : tgt(B, 3, H, W), r0(B, 3, H, W), r1(B, 3, H, W), K(B, 3, 3) {
+    Rng rng(seed);
+    for (Tensor4<T>* t : {&tgt, &r0, &r1})
+      for (Index i = 0; i < t->size(); ++i) t->data()[i] = T(rng.uniform(-1, 1));
+    K.setZero();
+    for (Index b = 0; b < B; ++b) K(b, 0, 0) = K(b, 1, 1) = T(40), K(b, 0, 2) = T(32), K(b, 1, 2) = T(16), K(b, 2, 2) = T(1);
+    in.tgt = &tgt;
+    in.refs = {&r0, &r1};
+    in.intrinsics = &K;
+  }
+  SmallScene(const SmallScene&) = delete;
+  SmallScene& operator=(const SmallScene&) = delete;
+};
+
 template <typename T>
 std::vector<double> split_step_state(int threads, bool split, int steps = 2) {
 #ifdef _OPENMP
@@ -522,18 +543,9 @@ std::vector<double> split_step_state(int threads, bool split, int steps = 2) {
 #endif
   train::VoModel<T> model(0.25, 0.25, 1);
   train::init_weights(model, 3);
-  Rng rng(11);
-  const Index B = 2, H = 32, W = 64;
-  Tensor4<T> tgt(B, 3, H, W), r0(B, 3, H, W), r1(B, 3, H, W);
-  for (Tensor4<T>* t : {&tgt, &r0, &r1})
-    for (Index i = 0; i < t->size(); ++i) t->data()[i] = T(rng.uniform(-1, 1));
-  Tensor3<T> K(B, 3, 3);
-  K.setZero();
-  for (Index b = 0; b < B; ++b) K(b, 0, 0) = K(b, 1, 1) = T(40), K(b, 0, 2) = T(32), K(b, 1, 2) = T(16), K(b, 2, 2) = T(1);
-  train::StepInputs<T> in;
-  in.tgt = &tgt;
-  in.refs = {&r0, &r1};
-  in.intrinsics = &K;
+  const SmallScene<T> scene(11);
+  const Index B = SmallScene<T>::B, H = SmallScene<T>::H, W = SmallScene<T>::W;
+  const train::StepInputs<T>& in = scene.in;
   train::TrainStep<T> step(LossConfig::preset_config("coprou-official"));
   step.split_min_pixels = split ? 0 : B * H * W + 1;
   for (int s = 0; s < steps; ++s) {
@@ -587,22 +599,11 @@ TEST_CASE("a network call whose output gradient is zero everywhere is skipped: t
   auto state = [](bool skip, bool zero, size_t& skipped) {
     train::VoModel<double> model(0.25, 0.25, 1);
     train::init_weights(model, 3);
-    Rng rng(12);
-    const Index B = 2, H = 32, W = 64;
-    Tensor4<double> tgt(B, 3, H, W), r0(B, 3, H, W), r1(B, 3, H, W);
-    for (Tensor4<double>* t : {&tgt, &r0, &r1})
-      for (Index i = 0; i < t->size(); ++i) t->data()[i] = rng.uniform(-1, 1);
-    Tensor3<double> K(B, 3, 3);
-    K.setZero();
-    for (Index b = 0; b < B; ++b) K(b, 0, 0) = K(b, 1, 1) = 40, K(b, 0, 2) = 32, K(b, 1, 2) = 16, K(b, 2, 2) = 1;
-    train::StepInputs<double> in;
-    in.tgt = &tgt;
-    in.refs = {&r0, &r1};
-    in.intrinsics = &K;
+    const SmallScene<double> scene(12);
     train::TrainStep<double> step(LossConfig::preset_config("coprou-paper"));
     step.split_min_pixels = 0;  // with the copies
     step.skip_zero_gradient_calls = skip;
-    step.forward(model, in);
+    step.forward(model, scene.in);
     step.objective_backward();
     if (zero) {
       for (size_t p = 0; p < 4; ++p) step.pose_grad(p / 2, p % 2 == 1).setZero();

@@ -16,7 +16,6 @@
 #pragma once
 
 #include <algorithm>
-#include <vector>
 
 #include "coprou/core/tensor.hpp"
 #include "coprou/nn/param.hpp"
@@ -131,13 +130,13 @@ void input_gradient(const Tensor4<T>& dy, const T* w, Index Ci, bool reflect, Te
       }
     T* plane = dx.data() + (b * Ci + c) * H * W;
     if (!add) std::fill_n(plane, H * W, T(0));
+    const Index l = winograd::padded_source(-1, W, reflect), rr = winograd::padded_source(W, W, reflect);
     for (Index py = 0; py < H + 2; ++py) {  // the padding's adjoint, padded rows in order
       const Index sy = winograd::padded_source(py - 1, H, reflect);
       if (sy < 0) continue;
       const T* p = dxp + py * R;
       T* dst = plane + sy * W;
       for (Index q = 0; q < W; ++q) dst[q] += p[q + 1];
-      const Index l = winograd::padded_source(-1, W, reflect), rr = winograd::padded_source(W, W, reflect);
       if (l >= 0) dst[l] += p[0];
       if (rr >= 0) dst[rr] += p[W + 1];
     }

@@ -4,7 +4,8 @@
 //      statistics); D = 1/(10·s + 0.01), Σ = the second sigmoid, head 0 only
 //   3. for k: pose_k = PoseNet([I_t ; I_k]), pose_inv_k = PoseNet([I_k ; I_t])
 //   4. the objective (any preset) on (I_t, I_k, K, D, Σ, poses)
-//   5. backward: objective → d D, d Σ, d pose → both networks (gradients accumulate over calls)
+//   5. backward: objective → d D, d Σ, d pose → both networks (gradients accumulate over calls;
+//      a call whose output gradient is zero everywhere is skipped: skip_zero_gradient_calls)
 //   6. the optimiser step (the caller's; `TrainStep::run` does 1–5)
 // With the paper's DepthNet (Model = VitVoModel) step 2 runs the DPT head on the frozen backbone's
 // features of each frame, which the caller gives (`StepInputs::features`: computed, or from the
