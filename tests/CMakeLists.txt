@@ -5,6 +5,7 @@ include(Catch)
 # areas build in parallel and a failing area is easy to run alone.
 add_library(coprou_catch_main STATIC catch_main.cpp)
 target_link_libraries(coprou_catch_main PUBLIC Catch2::Catch2)
+target_compile_definitions(coprou_catch_main PRIVATE COPROU_BINARY_DIR="${PROJECT_BINARY_DIR}")  # scratch cleanup
 
 file(GLOB COPROU_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 foreach(src ${COPROU_TEST_SOURCES})
