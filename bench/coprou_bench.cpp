@@ -444,7 +444,8 @@ class LayerTimes {
     std::vector<std::pair<const nn::ConvTimes::Key*, const nn::ConvTimes::Row*>> rows;
     for (const auto& r : times_.rows) rows.emplace_back(&r.first, &r.second);
     auto total = [](const nn::ConvTimes::Row* r) { return r->forward_ms + r->backward_ms; };
-    std::sort(rows.begin(), rows.end(), [&](const auto& x, const auto& y) { return total(x.second) > total(y.second); });
+    std::sort(rows.begin(), rows.end(),
+              [&](const auto& x, const auto& y) { return total(x.second) > total(y.second); });
     nlohmann::ordered_json list = nlohmann::ordered_json::array();
     double sum = 0;
     for (const auto& [k, r] : rows) {

@@ -524,7 +524,8 @@ struct SmallScene {
     for (Tensor4<T>* t : {&tgt, &r0, &r1})
       for (Index i = 0; i < t->size(); ++i) t->data()[i] = T(rng.uniform(-1, 1));
     K.setZero();
-    for (Index b = 0; b < B; ++b) K(b, 0, 0) = K(b, 1, 1) = T(40), K(b, 0, 2) = T(32), K(b, 1, 2) = T(16), K(b, 2, 2) = T(1);
+    for (Index b = 0; b < B; ++b)
+      K(b, 0, 0) = K(b, 1, 1) = T(40), K(b, 0, 2) = T(32), K(b, 1, 2) = T(16), K(b, 2, 2) = T(1);
     in.tgt = &tgt;
     in.refs = {&r0, &r1};
     in.intrinsics = &K;
