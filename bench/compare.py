@@ -21,6 +21,14 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
+
+def full_width_step(preset):
+    """The training step at B=4, 416x128 with full-width networks: the same options on both sides."""
+    opts = ["--batch", "4", "--width", "416", "--height", "128", "--depth-width", "1", "--pose-width", "1",
+            "--preset", preset, "--scales", "1", "--repeats", "3"]
+    return ["train-step"] + opts, ["train_step_torch.py", "train-step"] + opts
+
+
 # name -> (coprou-bench arguments, PyTorch command after the interpreter)
 BENCHES = {
     "train-step-demo": (["train-step", "--batch", "4", "--width", "104", "--height", "32", "--depth-width", "0.25",
@@ -28,19 +36,11 @@ BENCHES = {
                         ["train_step_torch.py", "train-step", "--batch", "4", "--width", "104", "--height", "32",
                          "--depth-width", "0.25", "--pose-width", "0.25", "--preset", "coprou-paper", "--scales", "3",
                          "--repeats", "10"]),
-    "train-step-416": (["train-step", "--batch", "4", "--width", "416", "--height", "128", "--depth-width", "1",
-                        "--pose-width", "1", "--preset", "coprou-official", "--scales", "1", "--repeats", "3"],
-                       ["train_step_torch.py", "train-step", "--batch", "4", "--width", "416", "--height", "128",
-                        "--depth-width", "1", "--pose-width", "1", "--preset", "coprou-official", "--scales", "1",
-                        "--repeats", "3"]),
+    "train-step-416": full_width_step("coprou-official"),
     # The same step where the loss reaches every call: coprou-official's 5 % masked-mean rule fails
     # on this scene from random weights, so neither side runs the PoseNet's backward above
     # (skipped_backward_calls 4); coprou-paper's plain means give every call a gradient.
-    "train-step-416-paper": (["train-step", "--batch", "4", "--width", "416", "--height", "128", "--depth-width",
-                              "1", "--pose-width", "1", "--preset", "coprou-paper", "--scales", "1", "--repeats", "3"],
-                             ["train_step_torch.py", "train-step", "--batch", "4", "--width", "416", "--height", "128",
-                              "--depth-width", "1", "--pose-width", "1", "--preset", "coprou-paper", "--scales", "1",
-                              "--repeats", "3"]),
+    "train-step-416-paper": full_width_step("coprou-paper"),
     "depthnet-train": (["depthnet-train", "--batch", "12", "--width", "192", "--height", "64", "--repeats", "5"],
                        ["train_step_torch.py", "depthnet-train", "--batch", "12", "--width", "192", "--height", "64",
                         "--repeats", "5"]),

@@ -218,14 +218,18 @@ class Conv2d {
   Index out_size(Index n) const { return (n + 2 * padding - kernel) / stride + 1; }
   bool is_pointwise() const { return kernel == 1 && stride == 1 && padding == 0; }
 
-  /// im2col or Winograd for this conv (see ConvAlgorithm); Winograd needs 3×3, stride 1, pad 1.
+  /// How this conv computes (see ConvAlgorithm); Winograd and direct need 3×3, stride 1, pad 1.
   ConvAlgorithm algorithm = ConvAlgorithm::automatic;
   bool winograd_applies() const { return kernel == 3 && stride == 1 && padding == 1; }
+  /// `algorithm`, or the process's default_conv_algorithm() when it is `automatic`.
+  ConvAlgorithm chosen_algorithm() const {
+    return algorithm == ConvAlgorithm::automatic ? default_conv_algorithm() : algorithm;
+  }
   /// The Winograd tile a call on an input of B×H×W runs: 2 (F(2×2, 3×3)), 4 (F(4×4, 3×3)) or 0
   /// (im2col). The rule depends on the shapes only (the same for float and double).
   int winograd_tile(Index B, Index H, Index W) const {
     if (!winograd_applies()) return 0;
-    ConvAlgorithm a = algorithm == ConvAlgorithm::automatic ? default_conv_algorithm() : algorithm;
+    const ConvAlgorithm a = chosen_algorithm();
     if (a == ConvAlgorithm::winograd) return 2;
     if (a == ConvAlgorithm::winograd4) return 4;
     if (a != ConvAlgorithm::automatic) return 0;
@@ -237,14 +241,14 @@ class Conv2d {
   bool uses_winograd(Index B, Index H, Index W) const { return winograd_tile(B, H, W) != 0; }
   /// The ConvTimes row of a call on an input of B×H×W.
   ConvTimes::Key timing_key(Index B, Index H, Index W) const {
-    const int tile = uses_direct() ? 0 : winograd_tile(B, H, W);
+    const int tile = winograd_tile(B, H, W);  // 0 whenever uses_direct()
     const char* path = uses_direct() ? "direct" : tile == 4 ? "winograd4" : tile == 2 ? "winograd2" : "im2col";
     return {in_channels, out_channels, kernel, stride, B, H, W, path};
   }
-  /// Whether a call runs the direct 3×3 path (the rule depends on the shapes only).
+  /// Whether a call runs the direct 3×3 path (the rule depends on the conv's channels only).
   bool uses_direct() const {
     if (!winograd_applies()) return false;
-    const ConvAlgorithm a = algorithm == ConvAlgorithm::automatic ? default_conv_algorithm() : algorithm;
+    const ConvAlgorithm a = chosen_algorithm();
     return a == ConvAlgorithm::direct || (a == ConvAlgorithm::automatic && out_channels <= kDirectMaxOutChannels);
   }
 

@@ -38,6 +38,17 @@ inline void pad_row(const T* src, Index W, bool reflect, T* out) {
   out[W + 1] = r < 0 ? T(0) : src[r];
 }
 
+// Row r + ky − 1 of plane (b, c) of x [B,C,H,W], padded by pad_row, into out (W + 2 values);
+// false, and out untouched, for a row of zero padding.
+template <typename T>
+inline bool padded_row(const Tensor4<T>& x, Index b, Index c, Index r, Index ky, bool reflect, T* out) {
+  const Index C = x.dimension(1), H = x.dimension(2), W = x.dimension(3);
+  const Index sy = winograd::padded_source(r + ky - 1, H, reflect);
+  if (sy < 0) return false;
+  pad_row(x.data() + ((b * C + c) * H + sy) * W, W, reflect, out);
+  return true;
+}
+
 /// y [B,Co,H,W] = the convolution of x [B,Ci,H,W] with w [Co,Ci,3,3] (+ bias when not null).
 template <typename T>
 void forward(const Tensor4<T>& x, const T* w, const T* bias, Index Co, bool reflect, Tensor4<T>& y) {
@@ -49,9 +60,7 @@ void forward(const Tensor4<T>& x, const T* w, const T* bias, Index Co, bool refl
     for (Index o = 0; o < Co; ++o) std::fill_n(acc + o * W, W, bias ? bias[o] : T(0));
     for (Index c = 0; c < Ci; ++c)
       for (Index ky = 0; ky < 3; ++ky) {
-        const Index sy = winograd::padded_source(r + ky - 1, H, reflect);
-        if (sy < 0) continue;
-        pad_row(x.data() + ((b * Ci + c) * H + sy) * W, W, reflect, prow);
+        if (!padded_row(x, b, c, r, ky, reflect, prow)) continue;
         for (Index o = 0; o < Co; ++o) {
           const T* k = w + ((o * Ci + c) * 3 + ky) * 3;
           const T w0 = k[0], w1 = k[1], w2 = k[2];
@@ -76,9 +85,7 @@ void weight_gradient_add(const Tensor4<T>& x, const Tensor4<T>& dy, bool reflect
     for (Index b = 0; b < B; ++b)
       for (Index r = 0; r < H; ++r)
         for (Index ky = 0; ky < 3; ++ky) {
-          const Index sy = winograd::padded_source(r + ky - 1, H, reflect);
-          if (sy < 0) continue;
-          pad_row(x.data() + ((b * Ci + c) * H + sy) * W, W, reflect, prow);
+          if (!padded_row(x, b, c, r, ky, reflect, prow)) continue;
           for (Index o = 0; o < Co; ++o) {
             const T* d = dy.data() + ((b * Co + o) * H + r) * W;
             T* l0 = lanes + ((o * 3 + ky) * 3) * W;

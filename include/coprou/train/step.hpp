@@ -197,12 +197,15 @@ class TrainStep {
   void networks_backward(Model& model) {
     const bool with_sigma = objective_.config().uses_sigma();
     // which calls run backward: decided before the threads start, from the output gradients
-    for (auto& fr : frames_)
-      fr.skip = skip_zero_gradient_calls && all_zero(fr.d_depth) && (!with_sigma || all_zero(fr.d_sigma));
-    for (auto& p : pairs_) p.skip = skip_zero_gradient_calls && all_zero(p.d_pose);
     skipped_calls_ = 0;
-    for (const auto& fr : frames_) skipped_calls_ += fr.skip;
-    for (const auto& p : pairs_) skipped_calls_ += p.skip;
+    for (auto& fr : frames_) {
+      fr.skip = skip_zero_gradient_calls && all_zero(fr.d_depth) && (!with_sigma || all_zero(fr.d_sigma));
+      skipped_calls_ += fr.skip;
+    }
+    for (auto& p : pairs_) {
+      p.skip = skip_zero_gradient_calls && all_zero(p.d_pose);
+      skipped_calls_ += p.skip;
+    }
     auto depth_backward = [&](size_t f, DepthNetwork& net, int thread) {
       Frame& fr = frames_[f];
       if (fr.skip) return;
