@@ -530,6 +530,7 @@ int train_step(int argc, char** argv) {
   extra["fused"] = cfg.fused;
   extra["concurrent"] = step.concurrent_networks;
   extra["skipped_backward_calls"] = step.skipped_calls();  // of the last run: calls no gradient reached
+  extra["late_backward_calls"] = step.late_calls();  // of the last run: calls after the two threads
   if (phases) {
     const char* names[4] = {"forward", "objective_backward", "networks_backward", "optimizer"};
     nlohmann::ordered_json p;

@@ -593,36 +593,78 @@ TEST_CASE("train step shared with network copies: same bytes on 1 and 2 threads,
   CHECK(i == split.size());
 }
 
+namespace {
+
+// One step of coprou-paper with the copies on a SmallScene; `zero`: the poses' gradients and the
+// last frame's (its call runs on the DepthNet copy) zeroed by hand before the networks' backward.
+template <typename T>
+struct SkipRun {
+  std::vector<double> state;
+  size_t skipped = 99, late = 99, forward_late = 99;
+};
+template <typename T>
+SkipRun<T> skip_run(bool skip, bool zero, int threads) {
+#ifdef _OPENMP
+  const int saved = omp_get_max_threads();
+  omp_set_num_threads(threads);
+#else
+  (void)threads;
+#endif
+  train::VoModel<T> model(0.25, 0.25, 1);
+  train::init_weights(model, 3);
+  const SmallScene<T> scene(12);
+  train::TrainStep<T> step(LossConfig::preset_config("coprou-paper"));
+  step.split_min_pixels = 0;  // with the copies
+  step.skip_zero_gradient_calls = skip;
+  step.forward(model, scene.in);
+  SkipRun<T> r;
+  r.forward_late = step.late_calls();
+  step.objective_backward();
+  if (zero) {
+    for (size_t p = 0; p < 4; ++p) step.pose_grad(p / 2, p % 2 == 1).setZero();
+    step.depth_grad(2).setZero();
+    step.sigma_grad(2).setZero();
+  }
+  step.networks_backward(model);
+  r.skipped = step.skipped_calls();
+  r.late = step.late_calls();
+  r.state = model_state(model);
+#ifdef _OPENMP
+  omp_set_num_threads(saved);
+#endif
+  return r;
+}
+
+template <typename T>
+bool same_bytes(const std::vector<T>& a, const std::vector<T>& b) {
+  return a.size() == b.size() && std::memcmp(a.data(), b.data(), a.size() * sizeof(T)) == 0;
+}
+
+}  // namespace
+
 TEST_CASE("a network call whose output gradient is zero everywhere is skipped: the same gradients", "[train]") {
-  // coprou-paper's plain masked means: on this scene every call gets a gradient. Then the poses'
-  // gradients and the last frame's (its call runs on the DepthNet copy) are zeroed by hand, as
-  // when a failed masked-mean rule drops the photometric and geometry terms.
-  auto state = [](bool skip, bool zero, size_t& skipped) {
-    train::VoModel<double> model(0.25, 0.25, 1);
-    train::init_weights(model, 3);
-    const SmallScene<double> scene(12);
-    train::TrainStep<double> step(LossConfig::preset_config("coprou-paper"));
-    step.split_min_pixels = 0;  // with the copies
-    step.skip_zero_gradient_calls = skip;
-    step.forward(model, scene.in);
-    step.objective_backward();
-    if (zero) {
-      for (size_t p = 0; p < 4; ++p) step.pose_grad(p / 2, p % 2 == 1).setZero();
-      step.depth_grad(2).setZero();
-      step.sigma_grad(2).setZero();
-    }
-    step.networks_backward(model);
-    skipped = step.skipped_calls();
-    return model_state(model);
-  };
-  size_t skipped = 99;
-  const std::vector<double> full = state(true, false, skipped);
-  CHECK(skipped == 0);
-  const std::vector<double> skipping = state(true, true, skipped);
-  CHECK(skipped == 5);
-  const std::vector<double> running = state(false, true, skipped);
-  CHECK(skipped == 0);
-  REQUIRE(skipping.size() == running.size());
-  CHECK(std::memcmp(skipping.data(), running.data(), skipping.size() * sizeof(double)) == 0);
-  CHECK(skipping != full);  // the zeroed gradients changed something (else this checks nothing)
+  // coprou-paper's plain masked means: on this scene every call gets a gradient. Zeroing the
+  // poses' gradients and the last frame's, as when a failed masked-mean rule drops the photometric
+  // and geometry terms, leaves thread A both DepthNet calls and thread B none, so they run after
+  // the threads with every thread in their inner loops (TrainStep::late_calls).
+  const SkipRun<double> full = skip_run<double>(true, false, 2);
+  CHECK(full.skipped == 0);
+  CHECK(full.late == 0);
+  CHECK(full.forward_late == 0);
+  const SkipRun<double> skipping = skip_run<double>(true, true, 2), running = skip_run<double>(false, true, 2);
+  CHECK(skipping.skipped == 5);
+  CHECK(skipping.late == 2);
+  CHECK(running.skipped == 0);
+  CHECK(running.late == 0);
+  CHECK(same_bytes(skipping.state, running.state));
+  CHECK(skipping.state != full.state);  // the zeroed gradients changed something (else this checks nothing)
+}
+
+TEST_CASE("network calls moved after the two threads: the same bytes on 1 and 2 threads", "[train][threads]") {
+  const SkipRun<float> one = skip_run<float>(true, true, 1), two = skip_run<float>(true, true, 2);
+  CHECK(one.late == 2);
+  CHECK(two.late == 2);
+  CHECK(same_bytes(one.state, two.state));
+  const SkipRun<double> one_d = skip_run<double>(true, true, 1), two_d = skip_run<double>(true, true, 2);
+  CHECK(same_bytes(one_d.state, two_d.state));
 }

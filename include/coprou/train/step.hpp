@@ -24,9 +24,15 @@
 // same calls one after the other). A DepthNet call costs about two PoseNet calls at the same
 // width, so with 3 frames and 4 pairs each thread gets about half (before the copies, one thread
 // ran every DepthNet call and waited for nothing while the other idled a third of the step at
-// 416×128). The objective between them uses every thread. Off: the DepthNet calls and then the
-// PoseNet calls, each call with every thread in its inner loops (the DPT head's Eigen GEMMs
-// may then round differently with another thread count). Small steps keep the older rule, one
+// 416×128). With the copies, when the calls that run leave one thread a DepthNet call or more
+// ahead of the other (a DepthNet call counts 2, a PoseNet call 1), as in a backward whose PoseNet
+// calls are all skipped, that thread's last calls move, until the gap is under 2, to after the two
+// threads: each runs there on the same network object and in the same order, with every thread
+// in its inner loops, whose CNN results do not depend on the thread count (the DPT head's calls
+// never move), so the bits are those of the calls unmoved (before, at 416×128 such a backward
+// had thread B wait a whole DepthNet call). The objective between them uses every thread.
+// Off: the DepthNet calls and then the PoseNet calls, each call with every thread in its inner
+// loops (the DPT head's Eigen GEMMs may then round differently with another thread count). Small steps keep the older rule, one
 // thread for all DepthNet calls and one for all PoseNet calls, without copies: below
 // `split_min_pixels` (B·H·W of the target) the copies' per-step cost (copying the weights,
 // adding the gradients) outweighs what balancing gains (bench/README.md, 2026-12-20 (late): at the
@@ -95,6 +101,9 @@ class TrainStep {
   Objective<T>& objective() { return objective_; }
   /// After `networks_backward`: how many network calls it skipped (skip_zero_gradient_calls).
   size_t skipped_calls() const { return skipped_calls_; }
+  /// After `forward` or `networks_backward`: how many of its network calls ran after the two
+  /// threads, with every thread in their inner loops (see the header).
+  size_t late_calls() const { return late_.size(); }
   /// Frees the network copies (a later step that needs them makes them again).
   void release_copies() {
     depth_copy_.release();
@@ -152,7 +161,7 @@ class TrainStep {
       nn::concat_channels_forward(a, b, p.input);
       net.forward(p.input, p.cache);
     };
-    run_calls(model, depth_forward, pose_forward);
+    run_calls(model, false, depth_forward, pose_forward);
     if (split_) {
       depth_copy_.fold_statistics(depth);
       pose_copy_.fold_statistics(model.pose);
@@ -208,7 +217,6 @@ class TrainStep {
     }
     auto depth_backward = [&](size_t f, DepthNetwork& net, int thread) {
       Frame& fr = frames_[f];
-      if (fr.skip) return;
       Tensor4<T>& d_out = d_out_[thread];
       resize_zero(d_out, dims_of(output(fr.cache)));
       if (with_sigma && sigma_grad_scale != 1.0) {
@@ -223,10 +231,9 @@ class TrainStep {
     };
     auto pose_backward = [&](size_t i, nn::PoseNet<T>& net) {
       Pair& p = pairs_[i];
-      if (p.skip) return;
       net.backward(p.input, p.d_pose, nullptr, p.cache);
     };
-    run_calls(model, depth_backward, pose_backward);
+    run_calls(model, true, depth_backward, pose_backward);
     if (split_) {
       depth_copy_.add_gradients(depth_network(model));
       pose_copy_.add_gradients(model.pose);
@@ -284,23 +291,57 @@ class TrainStep {
     else
       return m.depth;
   }
-  // The fixed rule of the header, for forward and backward alike: depth_call(f, net, thread) for
-  // every frame and pose_call(i, net) for every pair, each on the network (or, split, the copy)
-  // and the thread (0 or 1) the rule gives it; without the split the DepthNet calls on thread 0
-  // and the PoseNet calls on thread 1.
-  template <typename DepthCall, typename PoseCall>
-  void run_calls(Model& model, DepthCall&& depth_call, PoseCall&& pose_call) {
-    DepthNetwork& depth = depth_network(model);
+  // A network call of the step: the DepthNet on frame `index` or the PoseNet on pair `index`,
+  // on the network object of `lane` (0: thread A's, 1: thread B's; see run_calls).
+  struct Call {
+    bool depth;
+    size_t index;
+    int lane;
+  };
+  // The fixed rule of the header into lanes_ (the calls of thread A and of thread B, each in its
+  // order) and late_ (the calls moved to after both threads, in their lanes' order): every call,
+  // or in backward those not skipped. Depends on the shapes and the skips only.
+  void plan_calls(bool backward) {
     const size_t F = frames_.size(), P = pairs_.size();
-    both(
-        [&] {
-          for (size_t f = 0; f + (split_ ? 1 : 0) < F; ++f) depth_call(f, depth, 0);
-          if (split_) pose_call(P - 1, pose_copy_.copy());
-        },
-        [&] {
-          if (split_) depth_call(F - 1, depth_copy_.copy(), 1);
-          for (size_t i = 0; i + (split_ ? 1 : 0) < P; ++i) pose_call(i, model.pose);
-        });
+    for (auto& lane : lanes_) lane.clear();
+    late_.clear();
+    auto add = [&](bool depth, size_t index, int lane) {
+      const bool skip = backward && (depth ? frames_[index].skip : pairs_[index].skip);
+      if (!skip) lanes_[lane].push_back({depth, index, lane});
+    };
+    for (size_t f = 0; f + (split_ ? 1 : 0) < F; ++f) add(true, f, 0);
+    if (split_) add(false, P - 1, 0);
+    if (split_) add(true, F - 1, 1);
+    for (size_t i = 0; i + (split_ ? 1 : 0) < P; ++i) add(false, i, 1);
+    if (!split_) return;
+    auto cost = [](const Call& c) { return c.depth ? 2 : 1; };
+    int load[2] = {0, 0};
+    for (int l = 0; l < 2; ++l)
+      for (const Call& c : lanes_[l]) load[l] += cost(c);
+    for (;;) {
+      const int h = load[1] > load[0] ? 1 : 0;
+      if (load[h] - load[1 - h] < 2 || lanes_[h].empty() || (kVit && lanes_[h].back().depth)) break;
+      late_.insert(late_.begin(), lanes_[h].back());
+      load[h] -= cost(lanes_[h].back());
+      lanes_[h].pop_back();
+    }
+  }
+  // The calls of plan_calls: depth_call(f, net, lane) and pose_call(i, net), lanes_ on two threads
+  // (both), then late_ with every thread in the calls' inner loops. Lane 0 runs the networks, and
+  // split the PoseNet copy; lane 1 runs the PoseNet, and split the DepthNet copy (without the split
+  // lane 0 has the DepthNet calls and lane 1 the PoseNet calls).
+  template <typename DepthCall, typename PoseCall>
+  void run_calls(Model& model, bool backward, DepthCall&& depth_call, PoseCall&& pose_call) {
+    plan_calls(backward);
+    DepthNetwork& depth = depth_network(model);
+    auto run = [&](const Call& c) {
+      if (c.depth)
+        depth_call(c.index, split_ && c.lane == 1 ? depth_copy_.copy() : depth, c.lane);
+      else
+        pose_call(c.index, split_ && c.lane == 0 ? pose_copy_.copy() : model.pose);
+    };
+    both([&] { for (const Call& c : lanes_[0]) run(c); }, [&] { for (const Call& c : lanes_[1]) run(c); });
+    for (const Call& c : late_) run(c);
   }
 
   static const Tensor4<T>& output(const nn::DepthNetCache<T>& c) { return c.output(0); }
@@ -330,6 +371,7 @@ class TrainStep {
   NetworkReplica<T, nn::PoseNet<T>> pose_copy_;
   size_t skipped_calls_ = 0;
   bool split_ = false;  // this step's calls shared with the copies (concurrent_networks when it began)
+  std::vector<Call> lanes_[2], late_;  // plan_calls
   Tensor4<T> d_out_[2];  // [B,2,H,W], d of head 0 for the DepthNet calls on thread 0 and on thread 1
 };
 
