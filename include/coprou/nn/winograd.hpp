@@ -111,6 +111,30 @@ void weight_gradient_add(const T* dU, Index Cout, Index Cin, T* dw) {
   });
 }
 
+// f(t) for every t in [0, n), in blocks of 16 (or, for 8 ≤ n < 16, of 8) consecutive t that the
+// compiler vectorises whole; when n is not a multiple of the block the last block starts at
+// n − block, overlapping the one before, so f must only store values that depend on t alone
+// (running it twice for a t writes the same bits again: never for `+=`). Tile rows are short
+// (⌈W/4⌉ = 13 or 26 at 416×128), and the scalar remainder a plain loop leaves was up to a third
+// of a transform's time.
+template <int kBlock, typename F>
+inline void overlapping_blocks_of(Index n, F& f) {
+  for (Index t0 = 0; t0 < n; t0 += kBlock) {
+    const Index b = std::min(t0, n - kBlock);
+#pragma GCC ivdep
+    for (Index k = 0; k < kBlock; ++k) f(b + k);
+  }
+}
+template <typename F>
+inline void overlapping_blocks(Index n, F&& f) {
+  if (n >= 16)
+    overlapping_blocks_of<16>(n, f);
+  else if (n >= 8)
+    overlapping_blocks_of<8>(n, f);
+  else
+    for (Index t = 0; t < n; ++t) f(t);
+}
+
 // Source index of a coordinate of the 1-padded plane, as Conv2d::source_index: −1 for a zero.
 inline Index padded_source(Index i, Index n, bool reflect) {
   if (i >= 0 && i < n) return i;
@@ -183,8 +207,7 @@ void input_transform(const Tensor4<T>& x, Index b0, Index m, bool reflect, T* V)
       T *v0 = out, *v1 = out + S, *v2 = out + 2 * S, *v3 = out + 3 * S, *v4 = out + 4 * S, *v5 = out + 5 * S;
       T *v6 = out + 6 * S, *v7 = out + 7 * S, *v8 = out + 8 * S, *v9 = out + 9 * S, *v10 = out + 10 * S;
       T *v11 = out + 11 * S, *v12 = out + 12 * S, *v13 = out + 13 * S, *v14 = out + 14 * S, *v15 = out + 15 * S;
-#pragma GCC ivdep
-      for (Index t = 0; t < TX; ++t) {
+      overlapping_blocks(TX, [&](Index t) {
         // row combinations a = 0 … 3: r0 − r2, r1 + r2, r2 − r1, r1 − r3
         const T ae0 = e0[t] - e2[t], ae1 = e0[t + 1] - e2[t + 1], ao0 = o0[t] - o2[t], ao1 = o0[t + 1] - o2[t + 1];
         const T be0 = e1[t] + e2[t], be1 = e1[t + 1] + e2[t + 1], bo0 = o1[t] + o2[t], bo1 = o1[t + 1] + o2[t + 1];
@@ -194,7 +217,7 @@ void input_transform(const Tensor4<T>& x, Index b0, Index m, bool reflect, T* V)
         v4[t] = be0 - be1, v5[t] = bo0 + be1, v6[t] = be1 - bo0, v7[t] = bo0 - bo1;
         v8[t] = ce0 - ce1, v9[t] = co0 + ce1, v10[t] = ce1 - co0, v11[t] = co0 - co1;
         v12[t] = de0 - de1, v13[t] = do0 + de1, v14[t] = de1 - do0, v15[t] = do0 - do1;
-      }
+      });
     }
   });
 }
@@ -214,8 +237,7 @@ void output_transform(const T* M, Index b0, Index m, const T* bias, Tensor4<T>& 
     for (Index ty = 0; ty < TY; ++ty) {
       const T* p = M + o * Ts + j * Tt + ty * TX;
       T *ye0 = rows, *yo0 = rows + TX, *ye1 = rows + 2 * TX, *yo1 = rows + 3 * TX;
-#pragma GCC ivdep
-      for (Index t = 0; t < TX; ++t) {
+      overlapping_blocks(TX, [&](Index t) {
         T s0[4], s1[4];  // Aᵀ over the rows: m0 + m1 + m2, m1 − m2 − m3
         for (int b = 0; b < 4; ++b) {
           const T m0 = p[b * S + t], m1 = p[(4 + b) * S + t], m2 = p[(8 + b) * S + t], m3 = p[(12 + b) * S + t];
@@ -226,7 +248,7 @@ void output_transform(const T* M, Index b0, Index m, const T* bias, Tensor4<T>& 
         yo0[t] = s0[1] - s0[2] - s0[3] + add;
         ye1[t] = s1[0] + s1[1] + s1[2] + add;
         yo1[t] = s1[1] - s1[2] - s1[3] + add;
-      }
+      });
       for (int r = 0; r < 2; ++r) {
         const Index yy = 2 * ty + r;
         if (yy >= H) break;
@@ -273,8 +295,7 @@ void output_adjoint(const Tensor4<T>& dy, Index b0, Index m, T* dM) {
       }
       T* p = dM + o * Ts + j * Tt + ty * TX;
       const T *de0 = rows, *do0 = rows + TX, *de1 = rows + 2 * TX, *do1 = rows + 3 * TX;
-#pragma GCC ivdep
-      for (Index t = 0; t < TX; ++t) {
+      overlapping_blocks(TX, [&](Index t) {
         // Q_r = (e, e + o, e − o, −o) of output row r; dM[a] = (Q0, Q0 + Q1, Q0 − Q1, −Q1)
         const T q0[4] = {de0[t], de0[t] + do0[t], de0[t] - do0[t], -do0[t]};
         const T q1[4] = {de1[t], de1[t] + do1[t], de1[t] - do1[t], -do1[t]};
@@ -284,7 +305,7 @@ void output_adjoint(const Tensor4<T>& dy, Index b0, Index m, T* dM) {
           p[(8 + b) * S + t] = q0[b] - q1[b];
           p[(12 + b) * S + t] = -q1[b];
         }
-      }
+      });
     }
   });
 }
@@ -306,8 +327,7 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
     const Index S = C * Ts;
     for (Index ty = 0; ty < TY; ++ty) {
       const T* p = dV + c * Ts + j * Tt + ty * TX;
-#pragma GCC ivdep
-      for (Index t = 0; t < TX; ++t) {
+      overlapping_blocks(TX, [&](Index t) {
         T w[4][4];  // dV·Bᵀ: (v0, v1 − v2 + v3, −v0 + v1 + v2, −v3) over b, per a
         for (int a = 0; a < 4; ++a) {
           const T u0 = p[(4 * a) * S + t], u1 = p[(4 * a + 1) * S + t], u2 = p[(4 * a + 2) * S + t],
@@ -323,7 +343,7 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
           dd[(2 * 4 + s) * TX + t] = w[1][s] + w[2][s] - w[0][s];
           dd[(3 * 4 + s) * TX + t] = -w[3][s];
         }
-      }
+      });
       for (int r = 0; r < 4; ++r) {  // tile columns 2t … 2t+3 = even t, odd t, even t+1, odd t+1
         T* ev = pad + (2 * ty + r) * 2 * E;
         T* od = ev + E;

@@ -195,12 +195,11 @@ void input_transform(const Tensor4<T>& x, Index b0, Index m, bool reflect, T* V)
         const T *p0 = comb + ra * R, *p1 = p0 + E, *p2 = p1 + E, *p3 = p2 + E;
         T* o0 = out + (6 * ra) * S;
         T *o1 = o0 + S, *o2 = o1 + S, *o3 = o2 + S, *o4 = o3 + S, *o5 = o4 + S;
-#pragma GCC ivdep
-        for (Index t = 0; t < TX; ++t) {
+        winograd::overlapping_blocks(TX, [&](Index t) {
           T v[6];
           bt(p0[t], p1[t], p2[t], p3[t], p0[t + 1], p1[t + 1], v);
           o0[t] = v[0], o1[t] = v[1], o2[t] = v[2], o3[t] = v[3], o4[t] = v[4], o5[t] = v[5];
-        }
+        });
       }
     }
   });
@@ -226,22 +225,20 @@ void output_transform(const T* M, Index b0, Index m, const T* bias, Tensor4<T>& 
         const T* q0 = p + (6 * ra) * S;
         const T *q1 = q0 + S, *q2 = q1 + S, *q3 = q2 + S, *q4 = q3 + S, *q5 = q4 + S;
         T *s0 = s + (4 * ra) * TX, *s1 = s0 + TX, *s2 = s1 + TX, *s3 = s2 + TX;
-#pragma GCC ivdep
-        for (Index t = 0; t < TX; ++t) {
+        winograd::overlapping_blocks(TX, [&](Index t) {
           T v[4];
           at(q0[t], q1[t], q2[t], q3[t], q4[t], q5[t], v);
           s0[t] = v[0], s1[t] = v[1], s2[t] = v[2], s3[t] = v[3];
-        }
+        });
       }
       for (int x = 0; x < 4; ++x) {  // Aᵀ over the rows, column phase x
         const T* s0 = s + x * TX;
         T *y0 = rows + x * TX, *y1 = y0 + 4 * TX, *y2 = y1 + 4 * TX, *y3 = y2 + 4 * TX;
-#pragma GCC ivdep
-        for (Index t = 0; t < TX; ++t) {
+        winograd::overlapping_blocks(TX, [&](Index t) {
           T v[4];
           at(s0[t], s0[4 * TX + t], s0[8 * TX + t], s0[12 * TX + t], s0[16 * TX + t], s0[20 * TX + t], v);
           y0[t] = v[0] + add, y1[t] = v[1] + add, y2[t] = v[2] + add, y3[t] = v[3] + add;
-        }
+        });
       }
       for (int r = 0; r < 4; ++r) {
         const Index yy = 4 * ty + r;
@@ -286,24 +283,22 @@ void output_adjoint(const Tensor4<T>& dy, Index b0, Index m, T* dM) {
       }
       for (int x = 0; x < 4; ++x) {
         const T *q0 = q + x * TX, *q1 = q0 + 4 * TX, *q2 = q1 + 4 * TX, *q3 = q2 + 4 * TX;
-#pragma GCC ivdep
-        for (Index t = 0; t < TX; ++t) {
+        winograd::overlapping_blocks(TX, [&](Index t) {
           T v[6];
           a(q0[t], q1[t], q2[t], q3[t], v);
           for (int ra = 0; ra < 6; ++ra) w[(4 * ra + x) * TX + t] = v[ra];
-        }
+        });
       }
       T* p = dM + o * Ts + j * Tt + ty * TX;
       for (int ra = 0; ra < 6; ++ra) {
         const T *w0 = w + (4 * ra) * TX, *w1 = w0 + TX, *w2 = w1 + TX, *w3 = w2 + TX;
         T* d0 = p + (6 * ra) * S;
         T *d1 = d0 + S, *d2 = d1 + S, *d3 = d2 + S, *d4 = d3 + S, *d5 = d4 + S;
-#pragma GCC ivdep
-        for (Index t = 0; t < TX; ++t) {
+        winograd::overlapping_blocks(TX, [&](Index t) {
           T v[6];
           a(w0[t], w1[t], w2[t], w3[t], v);
           d0[t] = v[0], d1[t] = v[1], d2[t] = v[2], d3[t] = v[3], d4[t] = v[4], d5[t] = v[5];
-        }
+        });
       }
     }
   });
@@ -332,12 +327,11 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
         const T* u0 = p + (6 * ra) * S;
         const T *u1 = u0 + S, *u2 = u1 + S, *u3 = u2 + S, *u4 = u3 + S, *u5 = u4 + S;
         T* h0 = h + (6 * ra) * TX;
-#pragma GCC ivdep
-        for (Index t = 0; t < TX; ++t) {
+        winograd::overlapping_blocks(TX, [&](Index t) {
           T v[6];
           b(u0[t], u1[t], u2[t], u3[t], u4[t], u5[t], v);
           for (int k = 0; k < 6; ++k) h0[k * TX + t] = v[k];
-        }
+        });
       }
       for (int k = 0; k < 6; ++k) {  // B over the rows; tile column k is phase k % 4, offset k / 4
         const T* hk = h + k * TX;
