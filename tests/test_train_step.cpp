@@ -534,14 +534,32 @@ struct SmallScene {
   SmallScene& operator=(const SmallScene&) = delete;
 };
 
+// OpenMP's thread count set for a scope and restored after it.
+class ThreadCount {
+ public:
+  explicit ThreadCount(int threads) {
+#ifdef _OPENMP
+    saved_ = omp_get_max_threads();
+    omp_set_num_threads(threads);
+#else
+    (void)threads;
+#endif
+  }
+  ~ThreadCount() {
+#ifdef _OPENMP
+    omp_set_num_threads(saved_);
+#endif
+  }
+  ThreadCount(const ThreadCount&) = delete;
+  ThreadCount& operator=(const ThreadCount&) = delete;
+
+ private:
+  int saved_ = 1;
+};
+
 template <typename T>
 std::vector<double> split_step_state(int threads, bool split, int steps = 2) {
-#ifdef _OPENMP
-  const int saved = omp_get_max_threads();
-  omp_set_num_threads(threads);
-#else
-  (void)threads;
-#endif
+  const ThreadCount thread_count(threads);
   train::VoModel<T> model(0.25, 0.25, 1);
   train::init_weights(model, 3);
   const SmallScene<T> scene(11);
@@ -557,11 +575,7 @@ std::vector<double> split_step_state(int threads, bool split, int steps = 2) {
         for (int64_t i = 0; i < r.size; ++i) r.value[i] -= T(1e-3) * r.grad[i];
     }));
   }
-  std::vector<double> state = model_state(model);
-#ifdef _OPENMP
-  omp_set_num_threads(saved);
-#endif
-  return state;
+  return model_state(model);
 }
 
 }  // namespace
@@ -597,19 +611,13 @@ namespace {
 
 // One step of coprou-paper with the copies on a SmallScene; `zero`: the poses' gradients and the
 // last frame's (its call runs on the DepthNet copy) zeroed by hand before the networks' backward.
-template <typename T>
 struct SkipRun {
   std::vector<double> state;
   size_t skipped = 99, late = 99, forward_late = 99;
 };
 template <typename T>
-SkipRun<T> skip_run(bool skip, bool zero, int threads) {
-#ifdef _OPENMP
-  const int saved = omp_get_max_threads();
-  omp_set_num_threads(threads);
-#else
-  (void)threads;
-#endif
+SkipRun skip_run(bool skip, bool zero, int threads) {
+  const ThreadCount thread_count(threads);
   train::VoModel<T> model(0.25, 0.25, 1);
   train::init_weights(model, 3);
   const SmallScene<T> scene(12);
@@ -617,7 +625,7 @@ SkipRun<T> skip_run(bool skip, bool zero, int threads) {
   step.split_min_pixels = 0;  // with the copies
   step.skip_zero_gradient_calls = skip;
   step.forward(model, scene.in);
-  SkipRun<T> r;
+  SkipRun r;
   r.forward_late = step.late_calls();
   step.objective_backward();
   if (zero) {
@@ -629,9 +637,6 @@ SkipRun<T> skip_run(bool skip, bool zero, int threads) {
   r.skipped = step.skipped_calls();
   r.late = step.late_calls();
   r.state = model_state(model);
-#ifdef _OPENMP
-  omp_set_num_threads(saved);
-#endif
   return r;
 }
 
@@ -647,11 +652,11 @@ TEST_CASE("a network call whose output gradient is zero everywhere is skipped: t
   // poses' gradients and the last frame's, as when a failed masked-mean rule drops the photometric
   // and geometry terms, leaves thread A both DepthNet calls and thread B none, so they run after
   // the threads with every thread in their inner loops (TrainStep::late_calls).
-  const SkipRun<double> full = skip_run<double>(true, false, 2);
+  const SkipRun full = skip_run<double>(true, false, 2);
   CHECK(full.skipped == 0);
   CHECK(full.late == 0);
   CHECK(full.forward_late == 0);
-  const SkipRun<double> skipping = skip_run<double>(true, true, 2), running = skip_run<double>(false, true, 2);
+  const SkipRun skipping = skip_run<double>(true, true, 2), running = skip_run<double>(false, true, 2);
   CHECK(skipping.skipped == 5);
   CHECK(skipping.late == 2);
   CHECK(running.skipped == 0);
@@ -661,10 +666,10 @@ TEST_CASE("a network call whose output gradient is zero everywhere is skipped: t
 }
 
 TEST_CASE("network calls moved after the two threads: the same bytes on 1 and 2 threads", "[train][threads]") {
-  const SkipRun<float> one = skip_run<float>(true, true, 1), two = skip_run<float>(true, true, 2);
+  const SkipRun one = skip_run<float>(true, true, 1), two = skip_run<float>(true, true, 2);
   CHECK(one.late == 2);
   CHECK(two.late == 2);
   CHECK(same_bytes(one.state, two.state));
-  const SkipRun<double> one_d = skip_run<double>(true, true, 1), two_d = skip_run<double>(true, true, 2);
+  const SkipRun one_d = skip_run<double>(true, true, 1), two_d = skip_run<double>(true, true, 2);
   CHECK(same_bytes(one_d.state, two_d.state));
 }
