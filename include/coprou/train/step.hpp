@@ -32,14 +32,15 @@
 // never move), so the bits are those of the calls unmoved (before, at 416×128 such a backward
 // had thread B wait a whole DepthNet call). The objective between them uses every thread.
 // Off: the DepthNet calls and then the PoseNet calls, each call with every thread in its inner
-// loops (the DPT head's Eigen GEMMs may then round differently with another thread count). Small steps keep the older rule, one
-// thread for all DepthNet calls and one for all PoseNet calls, without copies: below
-// `split_min_pixels` (B·H·W of the target) the copies' per-step cost (copying the weights,
-// adding the gradients) outweighs what balancing gains (bench/README.md, 2026-12-20 (late): at the
-// demo's 4×104×32 the split step was 4 % slower, at 4×208×64 5–12 % and at 4×416×128 ~10 %
-// faster). The copies cost memory: the networks' weights, gradients and per-layer workspaces a
-// second time (peak RSS of a full-width 4×832×256 step 6.9 GiB against 5.5 GiB without them);
-// set `split_min_pixels` above the batch's pixels to go without, `release_copies()` frees them.
+// loops (the DPT head's Eigen GEMMs may then round differently with another thread count).
+// Small steps keep the older rule, one thread for all DepthNet calls and one for all PoseNet
+// calls, without copies: below `split_min_pixels` (B·H·W of the target) the copies' per-step
+// cost (copying the weights, adding the gradients) outweighs what balancing gains
+// (bench/README.md, 2026-12-20 (late): at the demo's 4×104×32 the split step was 4 % slower, at
+// 4×208×64 5–12 % and at 4×416×128 ~10 % faster). The copies cost memory: the networks'
+// weights, gradients and per-layer workspaces a second time (peak RSS of a full-width 4×832×256
+// step 6.9 GiB against 5.5 GiB without them); set `split_min_pixels` above the batch's pixels to
+// go without, `release_copies()` frees them.
 #pragma once
 
 #include <algorithm>
@@ -327,9 +328,9 @@ class TrainStep {
     }
   }
   // The calls of plan_calls: depth_call(f, net, lane) and pose_call(i, net), lanes_ on two threads
-  // (both), then late_ with every thread in the calls' inner loops. Lane 0 runs the networks, and
-  // split the PoseNet copy; lane 1 runs the PoseNet, and split the DepthNet copy (without the split
-  // lane 0 has the DepthNet calls and lane 1 the PoseNet calls).
+  // (both), then late_ with every thread in the calls' inner loops. Lane 0's calls run on the
+  // DepthNet and, split, the PoseNet copy; lane 1's on the PoseNet and, split, the DepthNet copy
+  // (without the split lane 0 has only DepthNet calls and lane 1 only PoseNet calls).
   template <typename DepthCall, typename PoseCall>
   void run_calls(Model& model, bool backward, DepthCall&& depth_call, PoseCall&& pose_call) {
     plan_calls(backward);
