@@ -534,6 +534,11 @@ struct SmallScene {
   SmallScene& operator=(const SmallScene&) = delete;
 };
 
+template <typename T>
+bool same_bytes(const std::vector<T>& a, const std::vector<T>& b) {
+  return a.size() == b.size() && std::memcmp(a.data(), b.data(), a.size() * sizeof(T)) == 0;
+}
+
 // OpenMP's thread count set for a scope and restored after it.
 class ThreadCount {
  public:
@@ -587,7 +592,7 @@ TEST_CASE("train step shared with network copies: same bytes on 1 and 2 threads,
   // fold into BatchNorm statistics the first step moved.
   const std::vector<double> one = split_step_state<float>(1, true), two = split_step_state<float>(2, true);
   REQUIRE(one.size() == two.size());
-  CHECK(std::memcmp(one.data(), two.data(), one.size() * sizeof(double)) == 0);
+  CHECK(same_bytes(one, two));
   // In double, against the step without copies: gradients to rounding, BatchNorm state exactly.
   const std::vector<double> split = split_step_state<double>(2, true), whole = split_step_state<double>(2, false);
   REQUIRE(split.size() == whole.size());
@@ -638,11 +643,6 @@ SkipRun skip_run(bool skip, bool zero, int threads) {
   r.late = step.late_calls();
   r.state = model_state(model);
   return r;
-}
-
-template <typename T>
-bool same_bytes(const std::vector<T>& a, const std::vector<T>& b) {
-  return a.size() == b.size() && std::memcmp(a.data(), b.data(), a.size() * sizeof(T)) == 0;
 }
 
 }  // namespace
