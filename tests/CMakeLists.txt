@@ -7,9 +7,7 @@ add_library(coprou_catch_main STATIC catch_main.cpp)
 target_link_libraries(coprou_catch_main PUBLIC Catch2::Catch2)
 target_compile_definitions(coprou_catch_main PRIVATE COPROU_BINARY_DIR="${PROJECT_BINARY_DIR}")  # scratch cleanup
 
-file(GLOB COPROU_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
-foreach(src ${COPROU_TEST_SOURCES})
-  get_filename_component(name ${src} NAME_WE)
+function(coprou_add_test name src)
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE coprou::coprou coprou_catch_main)
   target_compile_definitions(${name} PRIVATE
@@ -24,7 +22,23 @@ foreach(src ${COPROU_TEST_SOURCES})
   # such a name once became two entries that each matched nothing). Keep ';' out of test names.
   catch_discover_tests(${name} TEST_PREFIX "${name}:" DISCOVERY_TIMEOUT 60 EXTRA_ARGS --warn NoTests
                        PROPERTIES SKIP_RETURN_CODE 77)
+endfunction()
+
+file(GLOB COPROU_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
+foreach(src ${COPROU_TEST_SOURCES})
+  get_filename_component(name ${src} NAME_WE)
+  coprou_add_test(${name} ${src})
 endforeach()
+
+# The library's tests build generic, but coprou-bench and the coprou tool build with
+# -march=native, where loss/fused.hpp compiles its AVX-512 block path: test_loss_fused once more,
+# built so (on a CPU without AVX-512 it tests the generic path twice).
+include(CheckCXXCompilerFlag)
+check_cxx_compiler_flag(-march=native COPROU_CXX_HAS_MARCH_NATIVE)
+if(COPROU_CXX_HAS_MARCH_NATIVE)
+  coprou_add_test(test_loss_fused_native ${CMAKE_CURRENT_SOURCE_DIR}/test_loss_fused.cpp)
+  target_compile_options(test_loss_fused_native PRIVATE -march=native)
+endif()
 
 # The PyTorch side of the benchmarks (bench/objective_torch.py, bench/train_step_torch.py) does the
 # same work as coprou: its objective reproduces the released code's values, its training step the

@@ -1,15 +1,18 @@
 // The fused pairwise kernel (loss/fused.hpp) against the op-by-op term it replaces
 // (loss/pairwise.hpp, the oracle: gradient-checked in test_loss_ops, parity-checked against the
 // released code in test_loss_parity). Double: every value and every gradient to 1e-10 under
-// every preset and switch; float: within 1e-4 of double; thread count: identical bytes.
+// every preset and switch; float: within 1e-4 of double; thread count: identical bytes. Built twice:
+// test_loss_fused (generic) and test_loss_fused_native (-march=native: the AVX-512 block path).
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <string>
 #include <vector>
 
 #include "coprou/core/parallel.hpp"
+#include "coprou/core/rng.hpp"
 #include "loss_fixtures.hpp"
 #ifdef _OPENMP
 #include <omp.h>
@@ -52,8 +55,8 @@ double rel_diff(const TA& a, const TB& b, double floor = 1e-300) {
   return num / den;
 }
 
-template <typename T>
-void compare(const Run<T>& got, const Run<double>& want, double value_tol, double grad_tol, bool with_sigma) {
+template <typename T, typename U>
+void compare(const Run<T>& got, const Run<U>& want, double value_tol, double grad_tol, bool with_sigma) {
   auto close = [&](const char* name, double a, double b) {
     INFO(name << ": got " << a << ", expected " << b);
     CHECK(std::abs(a - b) <= value_tol * std::max(1.0, std::abs(b)));
@@ -151,6 +154,80 @@ TEST_CASE("fused kernel in float: within 1e-4 of double", "[objective][fused]") 
     compare(got, ref, 1e-4, 1e-4, cfg.uses_sigma());
   }
 }
+
+TEST_CASE("fused kernel in float on smooth warps (the AVX-512 blocks where built): within 1e-4 of op-by-op float",
+          "[objective][fused]") {
+  // 96 columns: six blocks of 16 a row, most of whose cells lie in one or two rows of the
+  // reference. The oracle is the op-by-op term in float: at this size float and double decide a
+  // few pixels differently (a gradient differs by 9 % of its largest value there), the two float
+  // paths decide them alike and differ by float rounding (≤ 9e-5 of a gradient's largest value,
+  // in the generic and the AVX-512 build alike).
+  const auto d = fixtures::random_inputs(48, 2, 40, 96);
+  for (const char* preset : {"coprou-official", "sc-depth"})
+    for (const char* sampling : {"official", "exact"}) {
+      LossConfig cfg = LossConfig::preset_config(preset);
+      cfg.masked_mean.rule = MaskedMeanRule::plain;
+      cfg.set("sampling", sampling);
+      INFO(preset << ", " << sampling << " sampling");
+      const Run<float> ref = run<float>(cfg, false, d);
+      const Run<float> got = run<float>(cfg, true, d);
+      CHECK(got.all_fused);
+      compare(got, ref, 1e-5, 1e-4, cfg.uses_sigma());
+    }
+}
+
+#if COPROU_FUSED_BLOCKS
+TEST_CASE("AVX-512 blocks: the plan's rule, and permuted taps equal to the plane's values", "[objective][fused]") {
+  const Index H = 9, W = 70;  // blocks at 0, 16, 32, 48; columns 64..69 are the scalar tail
+  std::vector<float> plane(static_cast<size_t>(H * W));  // exactly sized: no slack past the end
+  for (size_t i = 0; i < plane.size(); ++i) plane[i] = 0.25f * float(i) + 1.0f;
+  Rng rng(7);
+  int fast[3] = {0, 0, 0};
+  for (int trial = 0; trial < 4000; ++trial) {
+    int32_t X0[64], Y0[64];
+    // cells near the identity with random steps, rows in a band of 1–3, sometimes a lane off
+    for (int k = 0; k < 4; ++k) {
+      const int32_t bx = int32_t(rng.uniform(-2, W - 14)), by = int32_t(rng.uniform(-1, H - 1));
+      const double step = rng.uniform(0.0, 2.2), band = rng.uniform(0, 2.6);
+      for (int j = 0; j < 16; ++j) {
+        X0[16 * k + j] = bx + int32_t(step * j);
+        Y0[16 * k + j] = by + int32_t(band * rng.uniform());
+      }
+      if (rng.uniform() < 0.1) X0[16 * k + int(rng.uniform(0, 15.99))] = -2;  // an invalid pixel
+    }
+    int32_t plan[12];
+    detail::plan_blocks(X0, Y0, W, H, plan);
+    for (int k = 0; k < 4; ++k) {
+      const int32_t *x = X0 + 16 * k, *y = Y0 + 16 * k;
+      const int32_t xmin = *std::min_element(x, x + 16), xmax = *std::max_element(x, x + 16);
+      const int32_t ymin = *std::min_element(y, y + 16), ymax = *std::max_element(y, y + 16);
+      const bool inside = xmin >= 0 && ymin >= 0 && xmax + 1 <= W - 1 && ymax + 1 <= H - 1;
+      const int want = inside && xmax - xmin <= 30 && ymax - ymin <= 1 ? 1 + (ymax - ymin) : 0;
+      INFO("trial " << trial << ", block " << k << ": x " << xmin << ".." << xmax << ", y " << ymin << ".." << ymax);
+      REQUIRE(plan[3 * k + 2] == want);
+      ++fast[want];
+      if (want == 0) continue;
+      const detail::Taps16 t = detail::block_taps(plane.data(), W, x, y, plan + 3 * k);
+      alignas(64) float v[4][16];
+      _mm512_store_ps(v[0], t.v00);
+      _mm512_store_ps(v[1], t.v01);
+      _mm512_store_ps(v[2], t.v10);
+      _mm512_store_ps(v[3], t.v11);
+      for (int j = 0; j < 16; ++j) {
+        const float* p = plane.data() + y[j] * W + x[j];
+        CHECK(v[0][j] == p[0]);
+        CHECK(v[1][j] == p[1]);
+        CHECK(v[2][j] == p[W]);
+        CHECK(v[3][j] == p[W + 1]);
+      }
+    }
+  }
+  // every kind of block occurred, right and bottom borders included
+  CHECK(fast[0] > 100);
+  CHECK(fast[1] > 100);
+  CHECK(fast[2] > 100);
+}
+#endif
 
 #ifdef _OPENMP
 TEST_CASE("fused kernel: the same bytes with 1 and 2 threads", "[objective][fused][threads]") {

@@ -23,7 +23,11 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <type_traits>
 #include <vector>
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 #include "coprou/core/lanes.hpp"
 #include "coprou/geometry/warp.hpp"
@@ -62,6 +66,67 @@
   const T cc = c.K[6] * p0 + c.K[7] * p1 + c.K[8] * p2
 
 namespace coprou {
+namespace detail {
+
+// COPROU_FUSED_BLOCKS: 1 where the AVX-512 block path below is compiled (tests/test_loss_fused.cpp).
+#if defined(__AVX512F__)
+#define COPROU_FUSED_BLOCKS 1
+/// Blocks of 16 pixels (float, AVX-512) whose bilinear cells all lie inside the image, within
+/// two adjacent rows and a window of 32 columns: their taps are permuted out of two 16-float
+/// loads per row instead of gathered (an AVX-512 gather of 16 floats costs ~30 cycles on the
+/// benchmark machine; issue 16). plan[3k..3k+2] of block k = its first column, its first row
+/// and 1 or 2 rows; 0 rows: a block for the gathers (an invalid pixel, a tap outside, a wide
+/// cell span). Which way a block goes changes only the last bit of its samples (FMA contraction).
+inline void plan_blocks(const int32_t* X0, const int32_t* Y0, Index W, Index H, int32_t* plan) {
+  for (Index k = 0; (k + 1) * 16 <= W; ++k) {
+    const __m512i x0 = _mm512_loadu_si512(X0 + k * 16), y0 = _mm512_loadu_si512(Y0 + k * 16);
+    const int32_t xmin = _mm512_reduce_min_epi32(x0), xmax = _mm512_reduce_max_epi32(x0);
+    const int32_t ymin = _mm512_reduce_min_epi32(y0), ymax = _mm512_reduce_max_epi32(y0);
+    // an invalid pixel (x0 = −2) or a tap left of / above the image makes a minimum negative
+    const bool fast = xmin >= 0 && ymin >= 0 && xmax + 1 < W && ymax + 1 < H && xmax - xmin <= 30 && ymax - ymin <= 1;
+    plan[3 * k] = xmin;
+    plan[3 * k + 1] = ymin;
+    plan[3 * k + 2] = fast ? 1 + (ymax - ymin) : 0;
+  }
+}
+
+/// The four taps of the 16 pixels of a planned block (plan[2] ≠ 0) of row-major `plane`.
+struct Taps16 {
+  __m512 v00, v01, v10, v11;
+};
+inline Taps16 block_taps(const float* plane, Index W, const int32_t* X0, const int32_t* Y0, const int32_t* plan) {
+  const int32_t xmin = plan[0], ymin = plan[1];
+  const __m512i i0 = _mm512_sub_epi32(_mm512_loadu_si512(X0), _mm512_set1_epi32(xmin));
+  const __m512i i1 = _mm512_add_epi32(i0, _mm512_set1_epi32(1));
+  // 32 columns from xmin, masked at the row's end (the permutes pick columns ≤ xmax + 1 < W)
+  const Index rem = W - xmin;
+  const __mmask16 ma = rem >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << rem) - 1);
+  const __mmask16 mb = rem >= 32 ? __mmask16(0xFFFF) : rem <= 16 ? __mmask16(0) : __mmask16((1u << (rem - 16)) - 1);
+  const float* r0 = plane + static_cast<Index>(ymin) * W + xmin;
+  auto pick = [&](const float* r, __m512& t0, __m512& t1) {
+    const __m512 a = _mm512_maskz_loadu_ps(ma, r), b = _mm512_maskz_loadu_ps(mb, r + 16);
+    t0 = _mm512_permutex2var_ps(a, i0, b);
+    t1 = _mm512_permutex2var_ps(a, i1, b);
+  };
+  Taps16 t;
+  pick(r0, t.v00, t.v01);
+  pick(r0 + W, t.v10, t.v11);
+  if (plan[2] == 1) return t;
+  // two rows: lanes with y0 = ymin + 1 take rows ymin + 1 and ymin + 2
+  __m512 t20, t21;
+  pick(r0 + 2 * W, t20, t21);
+  const __mmask16 up = _mm512_cmpgt_epi32_mask(_mm512_loadu_si512(Y0), _mm512_set1_epi32(ymin));
+  t.v00 = _mm512_mask_blend_ps(up, t.v00, t.v10);
+  t.v01 = _mm512_mask_blend_ps(up, t.v01, t.v11);
+  t.v10 = _mm512_mask_blend_ps(up, t.v10, t20);
+  t.v11 = _mm512_mask_blend_ps(up, t.v11, t21);
+  return t;
+}
+#else
+#define COPROU_FUSED_BLOCKS 0
+#endif
+
+}  // namespace detail
 
 /// The maps the fused term writes (owned by the PairwiseTerm, so `term.warp` and `term.mask`
 /// read the same in both paths).
@@ -119,11 +184,11 @@ class FusedPairwise {
     sp_ = sp;
     sg_ = sg;
     if (g.pose) row_partials_.assign(static_cast<size_t>(B * H * 6), 0.0);
-    const Index N = H * W;
     // per-thread scratch: the row adjoints of 3 moments × 3 channels, the gradients of the
-    // sampled values (3 image channels, depth, Σ) and of the computed depth; then the rows
-    grad_ = thread_buffer<T, ThreadBufferSlot::fused_loss>(kGradPlanes * N + kRows * W);
-    rows_ = grad_ + kGradPlanes * N;
+    // sampled values (3 image channels, depth, Σ) and of the computed depth, kRing rows of each
+    // (a ring: rows r − 1 … r + 2 are live while row r is taken back); then the rows
+    grad_ = thread_buffer<T, ThreadBufferSlot::fused_loss>(kGradPlanes * kRing * W + kRows * W);
+    rows_ = grad_ + kGradPlanes * kRing * W;
     for (Index b = 0; b < B; ++b) {
       set_camera(m, b);
       for (Index y = 0; y <= H + 1; ++y) {
@@ -136,9 +201,11 @@ class FusedPairwise {
 
  private:
   static constexpr int kGradPlanes = 9 + 6;  // t: [c][moment] planes, then dI (3), dD̃, dΣ̃, dZ
+  static constexpr int kRing = 4;           // rows of each gradient plane kept (row r at r mod 4)
   // row scratch, W each: window column sums (5), window sums [c][5] (15), SSIM [c] (3), moments'
-  // gradients [c][3] (9), x0, y0 (int32 in T's slots), wx, wy (4), per-pixel temporaries (16)
-  static constexpr int kRows = 5 + 15 + 3 + 9 + 4 + 16;
+  // gradients [c][3] (9), x0, y0 (int32 in T's slots), wx, wy (4), per-pixel temporaries (16), the
+  // blocks' plan (1, int32)
+  static constexpr int kRows = 5 + 15 + 3 + 9 + 4 + 16 + 1;
 
   /// One image's camera and pose as plain scalars (row-major).
   struct Camera {
@@ -179,6 +246,8 @@ class FusedPairwise {
 
   int32_t* ints(int k) { return reinterpret_cast<int32_t*>(rows_ + k * cur_W_); }
   T* row(int k) { return rows_ + k * cur_W_; }
+  /// Row r of gradient plane k (in the ring).
+  T* grad_row(int k, Index r) { return grad_ + (k * kRing + r % kRing) * cur_W_; }
 
   /// The warp of row y: X = D·K⁻¹p, X' = RX + t, (a, b, c) = KX', Z = max(c, min_depth) and the
   /// sampling position (SPEC §3.1–3.2, as warp_forward). Writes the cache's rows.
@@ -248,13 +317,51 @@ class FusedPairwise {
     }
   }
 
+  /// After cell_row: the plan of the row's blocks of 16 (detail::plan_blocks) where they apply
+  /// (float, AVX-512), else nullptr.
+  const int32_t* plan_row(const int32_t* X0, const int32_t* Y0, Index W, Index H) {
+#if COPROU_FUSED_BLOCKS
+    if constexpr (std::is_same<T, float>::value) {
+      int32_t* plan = ints(52);
+      detail::plan_blocks(X0, Y0, W, H, plan);
+      return plan;
+    }
+#endif
+    (void)X0, (void)Y0, (void)W, (void)H;
+    return nullptr;
+  }
+
   /// out[q] = the bilinear sample of `plane` in the cell (X0, Y0, WX, WY) (taps outside read 0),
-  /// 0 where X0 = −2 (invalid). Gathers at clamped indices.
+  /// 0 where X0 = −2 (invalid). Gathers at clamped indices, or permutes in a planned block.
   COPROU_INLINE static void sample_row(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
-                                       const T* WX, const T* WY, T* out) {
+                                       const T* WX, const T* WY, T* out, const int32_t* plan) {
+    Index q0 = 0;
+#if COPROU_FUSED_BLOCKS
+    if constexpr (std::is_same<T, float>::value)
+      if (plan) {
+        const __m512 one = _mm512_set1_ps(1.0f);
+        for (; q0 + 16 <= W; q0 += 16, plan += 3) {
+          if (plan[2] == 0) {
+            sample_range(plane, H, W, X0, Y0, WX, WY, out, q0, q0 + 16);
+            continue;
+          }
+          const detail::Taps16 t = detail::block_taps(plane, W, X0 + q0, Y0 + q0, plan);
+          const __m512 wx = _mm512_loadu_ps(WX + q0), wy = _mm512_loadu_ps(WY + q0);
+          const __m512 ux = _mm512_sub_ps(one, wx), uy = _mm512_sub_ps(one, wy);
+          const __m512 top = _mm512_fmadd_ps(ux, t.v00, _mm512_mul_ps(wx, t.v01));
+          const __m512 bot = _mm512_fmadd_ps(ux, t.v10, _mm512_mul_ps(wx, t.v11));
+          _mm512_storeu_ps(out + q0, _mm512_fmadd_ps(uy, top, _mm512_mul_ps(wy, bot)));
+        }
+      }
+#endif
+    (void)plan;
+    sample_range(plane, H, W, X0, Y0, WX, WY, out, q0, W);
+  }
+  COPROU_INLINE static void sample_range(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
+                                         const T* WX, const T* WY, T* out, Index q0, Index q1) {
     const int32_t Wi = static_cast<int32_t>(W), Hi = static_cast<int32_t>(H);
     COPROU_SIMD
-    for (Index q = 0; q < W; ++q) {
+    for (Index q = q0; q < q1; ++q) {
       COPROU_FUSED_TAPS(plane, X0, Y0, q);
       const T wx = WX[q], wy = WY[q];
       const T s = (T(1) - wy) * ((T(1) - wx) * v00 + wx * v01) + wy * ((T(1) - wx) * v10 + wx * v11);
@@ -264,15 +371,98 @@ class FusedPairwise {
 
   /// gx, gy += go · ∂(bilinear sample)/∂(x, y) within the cell, per pixel of the row.
   COPROU_INLINE static void sample_grad_row(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
-                                            const T* WX, const T* WY, const T* go, T* gx, T* gy) {
+                                            const T* WX, const T* WY, const T* go, T* gx, T* gy,
+                                            const int32_t* plan) {
+    Index q0 = 0;
+#if COPROU_FUSED_BLOCKS
+    if constexpr (std::is_same<T, float>::value)
+      if (plan) {
+        const __m512 one = _mm512_set1_ps(1.0f);
+        for (; q0 + 16 <= W; q0 += 16, plan += 3) {
+          if (plan[2] == 0) {
+            sample_grad_range(plane, H, W, X0, Y0, WX, WY, go, gx, gy, q0, q0 + 16);
+            continue;
+          }
+          const detail::Taps16 t = detail::block_taps(plane, W, X0 + q0, Y0 + q0, plan);
+          const __m512 wx = _mm512_loadu_ps(WX + q0), wy = _mm512_loadu_ps(WY + q0), g = _mm512_loadu_ps(go + q0);
+          const __m512 ux = _mm512_sub_ps(one, wx), uy = _mm512_sub_ps(one, wy);
+          const __m512 dx = _mm512_fmadd_ps(uy, _mm512_sub_ps(t.v01, t.v00), _mm512_mul_ps(wy, _mm512_sub_ps(t.v11, t.v10)));
+          const __m512 dy = _mm512_fmadd_ps(ux, _mm512_sub_ps(t.v10, t.v00), _mm512_mul_ps(wx, _mm512_sub_ps(t.v11, t.v01)));
+          _mm512_storeu_ps(gx + q0, _mm512_fmadd_ps(g, dx, _mm512_loadu_ps(gx + q0)));
+          _mm512_storeu_ps(gy + q0, _mm512_fmadd_ps(g, dy, _mm512_loadu_ps(gy + q0)));
+        }
+      }
+#endif
+    (void)plan;
+    sample_grad_range(plane, H, W, X0, Y0, WX, WY, go, gx, gy, q0, W);
+  }
+  COPROU_INLINE static void sample_grad_range(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
+                                              const T* WX, const T* WY, const T* go, T* gx, T* gy, Index q0,
+                                              Index q1) {
     const int32_t Wi = static_cast<int32_t>(W), Hi = static_cast<int32_t>(H);
     COPROU_SIMD
-    for (Index q = 0; q < W; ++q) {
+    for (Index q = q0; q < q1; ++q) {
       COPROU_FUSED_TAPS(plane, X0, Y0, q);
       const T wx = WX[q], wy = WY[q], g = ok ? go[q] : T(0);
       gx[q] += g * ((T(1) - wy) * (v01 - v00) + wy * (v11 - v10));
       gy[q] += g * ((T(1) - wx) * (v10 - v00) + wx * (v11 - v01));
     }
+  }
+
+  /// g += the bilinear scatter of go[q] at each valid pixel's cell (the transpose of sample_row).
+  /// A cell inside the image is held in registers while the next pixel stays in it or steps one
+  /// column right in the same rows, its left column then written: neighbours' shared taps are not
+  /// read back from memory right after the store (a chain of store-to-load waits). The sums into
+  /// a tap therefore group the pixels of a run; the set of terms is the same.
+  static void scatter_row(T* g, Index H, Index W, const int32_t* X0, const int32_t* Y0, const T* WX, const T* WY,
+                          const T* go) {
+    T p00 = 0, p01 = 0, p10 = 0, p11 = 0;  // the held cell's taps (cy, cx), (cy, cx+1), (cy+1, ·)
+    T* held = nullptr;                      // &g[cy·W + cx], nullptr when no cell is held
+    int32_t cx = 0, cy = 0;
+    auto flush = [&]() {
+      if (!held) return;
+      held[0] += p00;
+      held[1] += p01;
+      held[W] += p10;
+      held[W + 1] += p11;
+      held = nullptr;
+    };
+    for (Index q = 0; q < W; ++q) {
+      const int32_t x0 = X0[q], y0 = Y0[q];
+      if (x0 == -2) continue;
+      const T wx = WX[q], wy = WY[q], v = go[q];
+      if (!(x0 >= 0 && y0 >= 0 && x0 + 1 < W && y0 + 1 < H)) {  // a tap outside: checked taps
+        detail::bilinear_scatter(g, H, W, x0, y0, wx, wy, v);
+        continue;
+      }
+      const T c00 = (T(1) - wy) * (T(1) - wx) * v, c01 = (T(1) - wy) * wx * v;
+      const T c10 = wy * (T(1) - wx) * v, c11 = wy * wx * v;
+      if (held && y0 == cy && x0 == cx) {
+        p00 += c00;
+        p01 += c01;
+        p10 += c10;
+        p11 += c11;
+      } else if (held && y0 == cy && x0 == cx + 1) {
+        held[0] += p00;
+        held[W] += p10;
+        ++held;
+        p00 = p01 + c00;
+        p10 = p11 + c10;
+        p01 = c01;
+        p11 = c11;
+        cx = x0;
+      } else {
+        flush();
+        held = g + static_cast<Index>(y0) * W + x0;
+        p00 = c00;
+        p01 = c01;
+        p10 = c10;
+        p11 = c11;
+        cx = x0;
+        cy = y0;
+      }
+    }
+    flush();
   }
 
   void warp_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index y) {
@@ -285,12 +475,13 @@ class FusedPairwise {
     T *ix = &w.ix(b, y, 0), *iy = &w.iy(b, y, 0), *valid = &w.valid(b, y, 0);
     warp_math(y, &(*in.tgt_depth)(b, 0, y, 0), W, ix, iy, valid, &w.computed_depth(b, y, 0));
     cell_row(ix, iy, valid, W, H, X0, Y0, WX, WY);
+    const int32_t* plan = plan_row(X0, Y0, W, H);
     const T* img = &(*in.ref_img)(b, 0, 0, 0);
     T* wi = &(*m.warped_img)(b, 0, y, 0);
-    for (int c = 0; c < 3; ++c) sample_row(img + c * N, H, W, X0, Y0, WX, WY, wi + c * N);
-    sample_row(&(*in.ref_depth)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, &(*m.warped_depth)(b, 0, y, 0));
+    for (int c = 0; c < 3; ++c) sample_row(img + c * N, H, W, X0, Y0, WX, WY, wi + c * N, plan);
+    sample_row(&(*in.ref_depth)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, &(*m.warped_depth)(b, 0, y, 0), plan);
     if (combined_)
-      sample_row(&(*in.ref_sigma)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, &(*m.warped_sigma_raw)(b, 0, y, 0));
+      sample_row(&(*in.ref_sigma)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, &(*m.warped_sigma_raw)(b, 0, y, 0), plan);
   }
 
   /// What forward and backward both compute on row r: the SSIM windows (h, S), the residuals
@@ -456,11 +647,9 @@ class FusedPairwise {
     const bool sigma_weight = cfg.geometry_weighting == GeometryWeighting::sigma && uses_sigma;
     const bool self_off = cfg.self_mask == SelfMask::off, self_grad = cfg.self_mask == SelfMask::with_gradient;
     const T sp = sp_, sg = sg_;
-    T* t = grad_;  // [c][moment] planes
-    T* dI = grad_ + 9 * N + o;
-    T* dDw = grad_ + 12 * N + o;
-    T* dSraw = grad_ + 13 * N + o;
-    T* dZ = grad_ + 14 * N + o;
+    T* dDw = grad_row(12, r);
+    T* dSraw = grad_row(13, r);
+    T* dZ = grad_row(14, r);
     T* Gm = row(23);  // [c][3][W] moment gradients of this row
     T* dSt = g.tgt_sigma && uses_sigma ? &(*g.tgt_sigma)(b, 0, r, 0) : nullptr;
     T* dS = row(44);  // d σ_eff's target-sigma part, added to dSt below
@@ -501,7 +690,7 @@ class FusedPairwise {
     for (int c = 0; c < 3; ++c) {
       const T* dr = d_r + c * W;
       const T *Itc = It + c * N, *Iwc = Iw + c * N;
-      T* dIc = dI + c * N;
+      T* dIc = grad_row(9 + c, r);
       COPROU_SIMD
       for (Index q = 0; q < W; ++q) {
         const T e = Itc[q] - Iwc[q];
@@ -549,7 +738,7 @@ class FusedPairwise {
       for (Index q = 0; q < W; ++q) dSt[q] += dS[q];
     if constexpr (with_ssim)
       for (int k = 0; k < 9; ++k) {
-        T* tr = t + k * N + o;
+        T* tr = grad_row(k, r);
         std::fill_n(tr, W, T(0));
         detail::box3_row_adjoint(Gm + k * W, tr, W);
       }
@@ -568,36 +757,36 @@ class FusedPairwise {
     const T* It = &(*in.tgt_img)(b, 0, 0, 0);
     const T* Is = &(*in.ref_img)(b, 0, 0, 0);
     const T* Iw = &(*m.warped_img)(b, 0, 0, 0);
-    T* dI = grad_ + 9 * N;
     if (cfg.with_ssim) {
       T* acc = row(0);  // [3 moments][W]
       for (int c = 0; c < 3; ++c) {
-        detail::column_adjoint_row(grad_ + c * 3 * N, N, H, W, r, 3, acc);
+        detail::column_adjoint_row(grad_row(c * 3, 0), kRing * W, H, W, r, 3, acc, kRing);
         const T *s_my = acc, *s_e2 = acc + W, *s_xy = acc + 2 * W;
         const T *px = It + c * N + o, *py = Iw + c * N + o;
-        T* gy = dI + c * N + o;
+        T* gy = grad_row(9 + c, r);
         COPROU_SIMD
         for (Index q = 0; q < W; ++q) gy[q] += ninth * (s_my[q] + T(2) * py[q] * s_e2[q] + px[q] * s_xy[q]);
       }
     }
-    const T* dDw = grad_ + 12 * N + o;
-    const T* dSraw = grad_ + 13 * N + o;
-    const T* dZ = grad_ + 14 * N + o;
+    const T* dDw = grad_row(12, r);
+    const T* dSraw = grad_row(13, r);
+    const T* dZ = grad_row(14, r);
     const T* D = &(*in.tgt_depth)(b, 0, r, 0);
     // the cell of each pixel from the positions forward stored
     int32_t *X0 = ints(32), *Y0 = ints(33);
     T *WX = row(34), *WY = row(35), *gix = row(3), *giy = row(4);
     const T* valid = &w.valid(b, r, 0);
     cell_row(&w.ix(b, r, 0), &w.iy(b, r, 0), valid, W, H, X0, Y0, WX, WY);
+    const int32_t* plan = plan_row(X0, Y0, W, H);
     std::fill_n(gix, W, T(0));
     std::fill_n(giy, W, T(0));
     // images, then depth, then Σ: the op-by-op term's order of the position gradients
-    for (int c = 0; c < 3; ++c) sample_grad_row(Is + c * N, H, W, X0, Y0, WX, WY, dI + c * N + o, gix, giy);
+    for (int c = 0; c < 3; ++c) sample_grad_row(Is + c * N, H, W, X0, Y0, WX, WY, grad_row(9 + c, r), gix, giy, plan);
     T *gx2 = row(40), *gy2 = row(41);
     auto add_position_grad = [&](const T* plane, const T* go) {  // gix += a zeroed accumulator's sum
       std::fill_n(gx2, W, T(0));
       std::fill_n(gy2, W, T(0));
-      sample_grad_row(plane, H, W, X0, Y0, WX, WY, go, gx2, gy2);
+      sample_grad_row(plane, H, W, X0, Y0, WX, WY, go, gx2, gy2, plan);
       COPROU_SIMD
       for (Index q = 0; q < W; ++q) {
         gix[q] += gx2[q];
@@ -609,12 +798,8 @@ class FusedPairwise {
     // scatters into the reference depth and Σ (scalar: taps of neighbours collide)
     T* gdep = g.ref_depth ? &(*g.ref_depth)(b, 0, 0, 0) : nullptr;
     T* gsig = combined_ && g.ref_sigma ? &(*g.ref_sigma)(b, 0, 0, 0) : nullptr;
-    if (gdep || gsig)
-      for (Index q = 0; q < W; ++q) {
-        if (X0[q] == -2) continue;
-        if (gdep) detail::bilinear_scatter(gdep, H, W, X0[q], Y0[q], WX[q], WY[q], dDw[q]);
-        if (gsig) detail::bilinear_scatter(gsig, H, W, X0[q], Y0[q], WX[q], WY[q], dSraw[q]);
-      }
+    if (gdep) scatter_row(gdep, H, W, X0, Y0, WX, WY, dDw);
+    if (gsig) scatter_row(gsig, H, W, X0, Y0, WX, WY, dSraw);
     // the warp's backward (as warp_pixel_backward)
     T* gD = g.tgt_depth ? &(*g.tgt_depth)(b, 0, r, 0) : nullptr;
     if (!gD && !g.pose) return;

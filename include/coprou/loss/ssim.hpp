@@ -110,9 +110,10 @@ COPROU_INLINE void ssim_moment_grads(T d, T S, T mx, T my, T exx, T eyy, T exy, 
 
 /// The column adjoint of the 3-row windows for row r: acc[m·W + q] = Σ over the rows rr whose
 /// window holds r (reflection may count one twice) of t[m·N + rr·W + q], for the `nm` moment
-/// planes of t (N = H·W apart). acc is overwritten.
+/// planes of t (N = H·W apart). With ring > 0, each plane keeps only `ring` rows, row rr at
+/// rr mod ring (N = ring·W apart). acc is overwritten.
 template <typename T>
-void column_adjoint_row(const T* t, Index N, Index H, Index W, Index r, int nm, T* acc) {
+void column_adjoint_row(const T* t, Index N, Index H, Index W, Index r, int nm, T* acc, Index ring = 0) {
   std::fill_n(acc, nm * W, T(0));
   for (Index rr = r - 2; rr <= r + 2; ++rr) {
     if (rr < 0 || rr >= H) continue;
@@ -120,7 +121,7 @@ void column_adjoint_row(const T* t, Index N, Index H, Index W, Index r, int nm, 
     for (int dr = -1; dr <= 1; ++dr) hits += reflect_index(rr + dr, H) == r;
     if (!hits) continue;
     for (int m = 0; m < nm; ++m) {
-      const T* src = t + m * N + rr * W;
+      const T* src = t + m * N + (ring > 0 ? rr % ring : rr) * W;
       T* dst = acc + m * W;
       if (hits == 1)
         for (Index q = 0; q < W; ++q) dst[q] += src[q];
