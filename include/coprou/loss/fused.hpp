@@ -108,6 +108,9 @@ inline Taps16 block_taps(const float* plane, Index W, const int32_t* X0, const i
     t0 = _mm512_permutex2var_ps(a, i0, b);
     t1 = _mm512_permutex2var_ps(a, i1, b);
   };
+  // the next target row's cells lie a row further down: fetch that row of the plane now
+  _mm_prefetch(reinterpret_cast<const char*>(r0 + 2 * W), _MM_HINT_T0);
+  _mm_prefetch(reinterpret_cast<const char*>(r0 + 2 * W + 16), _MM_HINT_T0);
   Taps16 t;
   pick(r0, t.v00, t.v01);
   pick(r0 + W, t.v10, t.v11);
@@ -125,6 +128,13 @@ inline Taps16 block_taps(const float* plane, Index W, const int32_t* X0, const i
 #else
 #define COPROU_FUSED_BLOCKS 0
 #endif
+
+/// A hint to bring the n values from p into the cache (a cache line at a time).
+template <typename T>
+inline void prefetch_row(const T* p, Index n) {
+  constexpr Index kLine = 64 / static_cast<Index>(sizeof(T));
+  for (Index q = 0; q < n; q += kLine) __builtin_prefetch(p + q);
+}
 
 }  // namespace detail
 
@@ -522,6 +532,10 @@ class FusedPairwise {
     if (cfg.with_ssim)
       for (int c = 0; c < 3; ++c) {
         const T *a = st.It + c * N, *bb = st.Iw + c * N;
+        if (r + 2 < H) {  // the rows the next row's windows add: ask for them now (many streams)
+          detail::prefetch_row(a + (r + 2) * W, W);
+          detail::prefetch_row(bb + (r + 2) * W, W);
+        }
         detail::ssim_window_sums(a + r0 * W, a + o, a + r2 * W, bb + r0 * W, bb + o, bb + r2 * W, W, row(0),
                                  h + c * 5 * W);
         const T* hc = h + c * 5 * W;
@@ -563,9 +577,12 @@ class FusedPairwise {
       ws[q] = s;
       root[q] = a * a + s * s;
     }
-    // σ_eff = sqrt(Σ_t² + Σ̃²): scalar (std::sqrt branches to set errno, which stops vectorising)
-    if (combined)
-      for (Index q = 0; q < W; ++q) root[q] = std::sqrt(root[q]);
+    // σ_eff = sqrt(Σ_t² + Σ̃²) through Eigen's packet sqrt (IEEE-rounded, the bits of std::sqrt,
+    // which GCC does not vectorise: it branches to set errno)
+    if (combined) {
+      Eigen::Map<Eigen::Array<T, Eigen::Dynamic, 1>> r(root, W);
+      r = r.sqrt();
+    }
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
       const T raw = combined ? root[q] : St[q];
@@ -652,6 +669,7 @@ class FusedPairwise {
     T* dZ = grad_row(14, r);
     T* Gm = row(23);  // [c][3][W] moment gradients of this row
     T* dSt = g.tgt_sigma && uses_sigma ? &(*g.tgt_sigma)(b, 0, r, 0) : nullptr;
+    if (dSt && r + 1 < H) detail::prefetch_row(dSt + W, W);  // accumulated into below: cold
     T* dS = row(44);  // d σ_eff's target-sigma part, added to dSt below
     const T* h = row(5);
     const T *It = st.It + o, *Iw = st.Iw + o;
@@ -802,6 +820,7 @@ class FusedPairwise {
     if (gsig) scatter_row(gsig, H, W, X0, Y0, WX, WY, dSraw);
     // the warp's backward (as warp_pixel_backward)
     T* gD = g.tgt_depth ? &(*g.tgt_depth)(b, 0, r, 0) : nullptr;
+    if (gD && r + 1 < H) detail::prefetch_row(gD + W, W);  // accumulated into below: cold
     if (!gD && !g.pose) return;
     const Camera c = cam_;  // a local copy: the stores below cannot alias it
     const T min_depth = static_cast<T>(cfg.warp.min_depth);
