@@ -341,6 +341,22 @@ class FusedPairwise {
     return nullptr;
   }
 
+#if COPROU_FUSED_BLOCKS
+  /// fast(q0, taps) on each planned block of 16 of the row, gather(q0, q0 + 16) on the others;
+  /// returns where the row's tail starts.
+  template <typename Fast, typename Gather>
+  COPROU_INLINE static Index over_blocks(const float* plane, Index W, const int32_t* X0, const int32_t* Y0,
+                                         const int32_t* plan, Fast&& fast, Gather&& gather) {
+    Index q0 = 0;
+    for (; q0 + 16 <= W; q0 += 16, plan += 3)
+      if (plan[2] == 0)
+        gather(q0, q0 + 16);
+      else
+        fast(q0, detail::block_taps(plane, W, X0 + q0, Y0 + q0, plan));
+    return q0;
+  }
+#endif
+
   /// out[q] = the bilinear sample of `plane` in the cell (X0, Y0, WX, WY) (taps outside read 0),
   /// 0 where X0 = −2 (invalid). Gathers at clamped indices, or permutes in a planned block.
   COPROU_INLINE static void sample_row(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
@@ -350,18 +366,15 @@ class FusedPairwise {
     if constexpr (std::is_same<T, float>::value)
       if (plan) {
         const __m512 one = _mm512_set1_ps(1.0f);
-        for (; q0 + 16 <= W; q0 += 16, plan += 3) {
-          if (plan[2] == 0) {
-            sample_range(plane, H, W, X0, Y0, WX, WY, out, q0, q0 + 16);
-            continue;
-          }
-          const detail::Taps16 t = detail::block_taps(plane, W, X0 + q0, Y0 + q0, plan);
-          const __m512 wx = _mm512_loadu_ps(WX + q0), wy = _mm512_loadu_ps(WY + q0);
+        auto fast = [&](Index q, const detail::Taps16& t) {
+          const __m512 wx = _mm512_loadu_ps(WX + q), wy = _mm512_loadu_ps(WY + q);
           const __m512 ux = _mm512_sub_ps(one, wx), uy = _mm512_sub_ps(one, wy);
           const __m512 top = _mm512_fmadd_ps(ux, t.v00, _mm512_mul_ps(wx, t.v01));
           const __m512 bot = _mm512_fmadd_ps(ux, t.v10, _mm512_mul_ps(wx, t.v11));
-          _mm512_storeu_ps(out + q0, _mm512_fmadd_ps(uy, top, _mm512_mul_ps(wy, bot)));
-        }
+          _mm512_storeu_ps(out + q, _mm512_fmadd_ps(uy, top, _mm512_mul_ps(wy, bot)));
+        };
+        auto gather = [&](Index a, Index b) { sample_range(plane, H, W, X0, Y0, WX, WY, out, a, b); };
+        q0 = over_blocks(plane, W, X0, Y0, plan, fast, gather);
       }
 #endif
     (void)plan;
@@ -388,19 +401,18 @@ class FusedPairwise {
     if constexpr (std::is_same<T, float>::value)
       if (plan) {
         const __m512 one = _mm512_set1_ps(1.0f);
-        for (; q0 + 16 <= W; q0 += 16, plan += 3) {
-          if (plan[2] == 0) {
-            sample_grad_range(plane, H, W, X0, Y0, WX, WY, go, gx, gy, q0, q0 + 16);
-            continue;
-          }
-          const detail::Taps16 t = detail::block_taps(plane, W, X0 + q0, Y0 + q0, plan);
-          const __m512 wx = _mm512_loadu_ps(WX + q0), wy = _mm512_loadu_ps(WY + q0), g = _mm512_loadu_ps(go + q0);
+        auto fast = [&](Index q, const detail::Taps16& t) {
+          const __m512 wx = _mm512_loadu_ps(WX + q), wy = _mm512_loadu_ps(WY + q), g = _mm512_loadu_ps(go + q);
           const __m512 ux = _mm512_sub_ps(one, wx), uy = _mm512_sub_ps(one, wy);
-          const __m512 dx = _mm512_fmadd_ps(uy, _mm512_sub_ps(t.v01, t.v00), _mm512_mul_ps(wy, _mm512_sub_ps(t.v11, t.v10)));
-          const __m512 dy = _mm512_fmadd_ps(ux, _mm512_sub_ps(t.v10, t.v00), _mm512_mul_ps(wx, _mm512_sub_ps(t.v11, t.v01)));
-          _mm512_storeu_ps(gx + q0, _mm512_fmadd_ps(g, dx, _mm512_loadu_ps(gx + q0)));
-          _mm512_storeu_ps(gy + q0, _mm512_fmadd_ps(g, dy, _mm512_loadu_ps(gy + q0)));
-        }
+          const __m512 dx =
+              _mm512_fmadd_ps(uy, _mm512_sub_ps(t.v01, t.v00), _mm512_mul_ps(wy, _mm512_sub_ps(t.v11, t.v10)));
+          const __m512 dy =
+              _mm512_fmadd_ps(ux, _mm512_sub_ps(t.v10, t.v00), _mm512_mul_ps(wx, _mm512_sub_ps(t.v11, t.v01)));
+          _mm512_storeu_ps(gx + q, _mm512_fmadd_ps(g, dx, _mm512_loadu_ps(gx + q)));
+          _mm512_storeu_ps(gy + q, _mm512_fmadd_ps(g, dy, _mm512_loadu_ps(gy + q)));
+        };
+        auto gather = [&](Index a, Index b) { sample_grad_range(plane, H, W, X0, Y0, WX, WY, go, gx, gy, a, b); };
+        q0 = over_blocks(plane, W, X0, Y0, plan, fast, gather);
       }
 #endif
     (void)plan;
