@@ -805,6 +805,45 @@ TEST_CASE("nearest upsampling to a given size follows PyTorch's rule", "[nn][ups
   CHECK(nc.ix.data() == table);
 }
 
+TEST_CASE("nearest upsampling straight into a concatenation: the values of upsample then concat, both ways",
+          "[nn][upsample]") {
+  Rng rng(37);
+  Tensor4<double> u(2, 3, 3, 4), skip(2, 5, 6, 7), up, cat, fused, dy(2, 8, 6, 7);
+  fill_uniform(u, rng);
+  fill_uniform(skip, rng);
+  fill_uniform(dy, rng);
+  nn::NearestCache a, b;
+  nn::upsample_nearest_to_forward(u, up, 6, 7, a);
+  nn::concat_channels_forward(up, skip, cat);
+  nn::upsample_nearest_concat_forward(u, skip, fused, b);
+  REQUIRE(shape_of(fused) == shape_of(cat));
+  CHECK(std::equal(cat.data(), cat.data() + cat.size(), fused.data()));
+  // backward: concat's adjoint then nearest's, against the fused adjoint (both accumulate)
+  Tensor4<double> d_up, du(2, 3, 3, 4), dskip(2, 5, 6, 7), du2(2, 3, 3, 4), dskip2(2, 5, 6, 7);
+  fill_uniform(du, rng);
+  fill_uniform(dskip, rng);
+  du2 = du;
+  dskip2 = dskip;
+  nn::concat_channels_backward(dy, &d_up, &dskip, 3, false);
+  nn::upsample_nearest_to_backward(d_up, du, a);
+  nn::upsample_nearest_concat_backward(dy, du2, &dskip2, b);
+  CHECK(std::equal(du.data(), du.data() + du.size(), du2.data()));
+  CHECK(std::equal(dskip.data(), dskip.data() + dskip.size(), dskip2.data()));
+  CHECK(du.data()[0] != 0);
+  // without a skip (the DepthNet's last level): channels 0 … C−1 of a C-channel gradient
+  Tensor4<double> g(2, 3, 6, 7), dv(2, 3, 3, 4), dv2(2, 3, 3, 4);
+  fill_uniform(g, rng);
+  dv.setZero();
+  dv2.setZero();
+  nn::upsample_nearest_to_backward(g, dv, a);
+  nn::upsample_nearest_concat_backward(g, dv2, nullptr, b);
+  CHECK(std::equal(dv.data(), dv.data() + dv.size(), dv2.data()));
+  // a skip gradient of the wrong shape is one clear error
+  Tensor4<double> bad(2, 4, 6, 7);
+  CHECK_THROWS_WITH(nn::upsample_nearest_concat_backward(dy, du2, &bad, b),
+                    Catch::Contains("upsample_nearest_concat_backward: shapes"));
+}
+
 TEST_CASE("reflection padding along a dimension of size 1 replicates the only cell", "[nn][conv]") {
   Rng rng(31);
   struct Size {

@@ -614,6 +614,64 @@ TEST_CASE("train step shared with network copies: same bytes on 1 and 2 threads,
 
 namespace {
 
+// Two steps of coprou-paper (every call has a gradient: every network runs backward) on a
+// SmallScene, with the copies (split) or, unsplit, with concurrent_networks off; `share`:
+// TrainStep::share_scratch. The state, and the capacity of each thread's shared buffers.
+struct ShareRun {
+  std::vector<double> state;
+  Index cols[2] = {-1, -1};
+  Index stem_grad[2] = {-1, -1};  // scalars of the shared encoder workspace's d_stem
+};
+template <typename T>
+ShareRun share_run(bool split, bool share, double pose_width = 0.25) {
+  const ThreadCount thread_count(2);
+  train::VoModel<T> model(0.25, pose_width, 1);
+  train::init_weights(model, 3);
+  const SmallScene<T> scene(13);
+  const Index B = SmallScene<T>::B, H = SmallScene<T>::H, W = SmallScene<T>::W;
+  train::TrainStep<T> step(LossConfig::preset_config("coprou-paper"));
+  step.split_min_pixels = split ? 0 : B * H * W + 1;
+  step.concurrent_networks = split;
+  step.share_scratch = share;
+  for (int s = 0; s < 2; ++s) {
+    step.run(model, scene.in);
+    model.visit("", nn::ParamVisitor<T>([](nn::ParamRef<T>& r) {
+      if (r.kind == nn::ParamKind::parameter)
+        for (int64_t i = 0; i < r.size; ++i) r.value[i] -= T(1e-3) * r.grad[i];
+    }));
+  }
+  ShareRun r;
+  r.state = model_state(model);
+  for (int t = 0; t < 2; ++t) {
+    r.cols[t] = step.shared_scratch(t).cols.capacity();
+    r.stem_grad[t] = step.shared_scratch(t).encoder.d_stem.size();
+  }
+  return r;
+}
+
+}  // namespace
+
+TEST_CASE("the networks of one thread on one shared scratch: the same bytes as each on its own", "[train][threads]") {
+  for (bool split : {true, false}) {
+    CAPTURE(split);
+    const ShareRun own = share_run<float>(split, false), shared = share_run<float>(split, true);
+    CHECK(same_bytes(own.state, shared.state));
+    CHECK(own.cols[0] == 0);  // nothing shared
+    CHECK(own.cols[1] == 0);
+    CHECK(shared.cols[0] > 0);  // thread A's networks ran on it
+    CHECK(shared.stem_grad[0] > 0);
+    CHECK((shared.cols[1] > 0) == split);  // thread B's: only with the copies
+    CHECK((shared.stem_grad[1] > 0) == split);
+  }
+  // Encoders of different widths share the convolutions' buffers only.
+  const ShareRun own = share_run<float>(true, false, 0.5), shared = share_run<float>(true, true, 0.5);
+  CHECK(same_bytes(own.state, shared.state));
+  CHECK(shared.cols[0] > 0);
+  CHECK(shared.stem_grad[0] == 0);
+}
+
+namespace {
+
 // One step of coprou-paper with the copies on a SmallScene; `zero`: the poses' gradients and the
 // last frame's (its call runs on the DepthNet copy) zeroed by hand before the networks' backward.
 struct SkipRun {

@@ -132,7 +132,8 @@ class BatchNorm2d {
 
   // x: the forward's input, dy [B,C,H,W]; accumulates into γ/β gradients and (if dx) dx. With
   // `dx_add` false dx is overwritten instead (resized to x's shape if it differs): the gradient of
-  // a caller that would otherwise zero dx first.
+  // a caller that would otherwise zero dx first; then dx may be &dy (in place: each channel's sums
+  // are taken before its values are overwritten, each value read before it is written).
   void backward(const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, const BatchNormCache<T>& cache,
                 bool dx_add = true) {
     expect_shape(x, cache.input_dims, "BatchNorm2d backward: x");

@@ -50,9 +50,8 @@ struct DepthNetCache {
 template <typename T>
 struct DepthNetWorkspace {
   struct Level {
-    NearestCache nearest;               // source indices of nearest(u)
-    Tensor4<T> up;                      // forward: nearest(u) before the concatenation (i > 0)
-    Tensor4<T> d_x, d_cat, d_up, d_u, d_dout;  // backward
+    NearestCache nearest;  // source indices of nearest(u), written straight into the concatenation
+    Tensor4<T> d_x, d_cat, d_u, d_dout;  // backward (d_cat: of upconv1's input, nearest(u) and skip)
   };
   std::array<Level, 5> level;
   std::array<Tensor4<T>, 5> d_feat;
@@ -100,24 +99,21 @@ class DepthNet {
   // x [B,3,H,W] (normalised image, any H, W ≥ 1) → c.output(s) for s < num_scales
   void forward(const Tensor4<T>& x, DepthNetCache<T>& c) {
     check(x.dimension(1) == 3, "DepthNet: input has ", x.dimension(1), " channels, expected 3");
-    encoder.forward(x, c.enc, cols_);
+    encoder.forward(x, c.enc, cols());
     for (int i = 4; i >= 0; --i) {
       auto& L = c.level[i];
       auto& S = work_.level[i];
       const Tensor4<T>& in = i == 4 ? c.enc.feature(4) : c.level[i + 1].x;
-      upconv[i][0].forward(in, L.u, cols_);
+      upconv[i][0].forward(in, L.u, cols());
       elu_inplace(L.u);
-      if (i > 0) {
-        const Tensor4<T>& skip = c.enc.feature(i - 1);
-        upsample_nearest_to_forward(L.u, S.up, skip.dimension(2), skip.dimension(3), S.nearest);
-        concat_channels_forward(S.up, skip, L.cat);
-      } else {
+      if (i > 0)
+        upsample_nearest_concat_forward(L.u, c.enc.feature(i - 1), L.cat, S.nearest);
+      else
         upsample_nearest_to_forward(L.u, L.cat, x.dimension(2), x.dimension(3), S.nearest);
-      }
-      upconv[i][1].forward(L.cat, L.x, cols_);
+      upconv[i][1].forward(L.cat, L.x, cols());
       elu_inplace(L.x);
       if (i < num_scales) {
-        dispconv[i].forward(L.x, L.out, cols_);
+        dispconv[i].forward(L.x, L.out, cols());
         sigmoid_inplace(L.out);
       }
     }
@@ -137,29 +133,37 @@ class DepthNet {
         expect_shape(*d_out[i], dims_of(L.out), "DepthNet backward: d_out");
         resize_zero(S.d_dout, dims_of(L.out));
         sigmoid_backward(L.out, *d_out[i], S.d_dout);
-        dispconv[i].backward(L.x, S.d_dout, &S.d_x, cols_);
+        dispconv[i].backward(L.x, S.d_dout, &S.d_x, cols());
       }
       elu_mask_inplace(L.x, S.d_x);  // d_x is complete: d(upconv1 output) in place
-      const Index Cu = L.u.dimension(1);
-      if (i > 0) {
-        upconv[i][1].backward(L.cat, S.d_x, &S.d_cat, cols_, false);  // overwrites d_cat
-        concat_channels_backward(S.d_cat, &S.d_up, &w.d_feat[i - 1], Cu, false);  // overwrites d_up
-      } else {
-        upconv[i][1].backward(L.cat, S.d_x, &S.d_up, cols_, false);  // overwrites d_up
-      }
+      upconv[i][1].backward(L.cat, S.d_x, &S.d_cat, cols(), false);  // overwrites d_cat
       resize_zero(S.d_u, dims_of(L.u));
-      upsample_nearest_to_backward(S.d_up, S.d_u, S.nearest);
+      upsample_nearest_concat_backward(S.d_cat, S.d_u, i > 0 ? &w.d_feat[i - 1] : nullptr, S.nearest);
       elu_mask_inplace(L.u, S.d_u);
       const Tensor4<T>& in = i == 4 ? c.enc.feature(4) : c.level[i + 1].x;
       Tensor4<T>& d_in = i == 4 ? w.d_feat[4] : w.level[i + 1].d_x;
-      upconv[i][0].backward(in, S.d_u, &d_in, cols_);
+      upconv[i][0].backward(in, S.d_u, &d_in, cols());
     }
-    encoder.backward(x, {&w.d_feat[0], &w.d_feat[1], &w.d_feat[2], &w.d_feat[3], &w.d_feat[4]}, dx, c.enc, cols_);
+    // d_feat[0] is spent here: the encoder takes it over as the stem's gradient
+    encoder.backward(x, {nullptr, &w.d_feat[1], &w.d_feat[2], &w.d_feat[3], &w.d_feat[4]}, dx, c.enc, cols(),
+                     &w.d_feat[0]);
+  }
+
+ /// Runs on `s` instead of its own scratch while `s` is set (null: its own again): the
+  /// convolutions' buffers, and with `encoder_too` the encoder's gradient workspace (only for
+  /// encoders of this width on images of the same size). Networks that never run at once may
+  /// share one SharedNetScratch (train::TrainStep: the calls of one thread); a copy of the
+  /// network starts on its own.
+  void share_scratch(SharedNetScratch<T>* s, bool encoder_too) {
+    shared_.ptr = s;
+    encoder.share_workspace(s && encoder_too ? &s->encoder : nullptr);
   }
 
  private:
+  ConvScratch<T>& cols() { return shared_.ptr ? shared_.ptr->cols : cols_; }
   Scratch<DepthNetWorkspace<T>> work_;
   ConvScratch<T> cols_;  // the im2col columns of every conv, encoder included
+  ScratchLink<SharedNetScratch<T>> shared_;
 };
 
 /// depth = 1/(10·s + 0.01), Σ = out[:,1]: out [B,2,H,W] → depth, sigma [B,1,H,W].

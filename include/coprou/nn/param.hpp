@@ -134,6 +134,16 @@ struct Scratch : W {
   Scratch& operator=(const Scratch&) { return *this; }
 };
 
+/// A module's link to scratch it uses instead of its own while set (SharedNetScratch): not
+/// state either, so a copy of the module starts unlinked.
+template <typename W>
+struct ScratchLink {
+  W* ptr = nullptr;
+  ScratchLink() = default;
+  ScratchLink(const ScratchLink&) {}
+  ScratchLink& operator=(const ScratchLink&) { return *this; }
+};
+
 /// Scales a channel count by the width multiplier (at least 1 channel).
 inline Index scaled_channels(Index c, double width) {
   const Index s = static_cast<Index>(c * width + 0.5);

@@ -65,14 +65,14 @@ class PoseNet {
   // x [B,6,H,W] (frame t in channels 0-2, frame t+1 in 3-5) → c.pose [B,6]
   const Tensor2<T>& forward(const Tensor4<T>& x, PoseNetCache<T>& c) {
     check(x.dimension(1) == 6, "PoseNet: input has ", x.dimension(1), " channels, expected 6");
-    encoder.forward(x, c.enc, cols_);
-    squeeze.forward(c.enc.feature(4), c.squeeze, cols_);
+    encoder.forward(x, c.enc, cols());
+    squeeze.forward(c.enc.feature(4), c.squeeze, cols());
     relu_inplace(c.squeeze);
-    pose0.forward(c.squeeze, c.pose0, cols_);
+    pose0.forward(c.squeeze, c.pose0, cols());
     relu_inplace(c.pose0);
-    pose1.forward(c.pose0, c.pose1, cols_);
+    pose1.forward(c.pose0, c.pose1, cols());
     relu_inplace(c.pose1);
-    pose2.forward(c.pose1, c.posemap, cols_);
+    pose2.forward(c.pose1, c.posemap, cols());
     spatial_mean_forward(c.posemap, c.pose);
     for (Index i = 0; i < c.pose.size(); ++i) c.pose.data()[i] *= T(kPoseScale);
     return c.pose;
@@ -87,22 +87,34 @@ class PoseNet {
     resize_zero(w.d_posemap, dims_of(c.posemap));
     spatial_mean_backward(w.d_mean, w.d_posemap);
     resize_zero(w.d_pose1, dims_of(c.pose1));
-    pose2.backward(c.pose1, w.d_posemap, &w.d_pose1, cols_);
+    pose2.backward(c.pose1, w.d_posemap, &w.d_pose1, cols());
     relu_mask_inplace(c.pose1, w.d_pose1);
     resize_zero(w.d_pose0, dims_of(c.pose0));
-    pose1.backward(c.pose0, w.d_pose1, &w.d_pose0, cols_);
+    pose1.backward(c.pose0, w.d_pose1, &w.d_pose0, cols());
     relu_mask_inplace(c.pose0, w.d_pose0);
     resize_zero(w.d_squeeze, dims_of(c.squeeze));
-    pose0.backward(c.squeeze, w.d_pose0, &w.d_squeeze, cols_);
+    pose0.backward(c.squeeze, w.d_pose0, &w.d_squeeze, cols());
     relu_mask_inplace(c.squeeze, w.d_squeeze);
     resize_zero(w.d_layer4, dims_of(c.enc.feature(4)));
-    squeeze.backward(c.enc.feature(4), w.d_squeeze, &w.d_layer4, cols_);
-    encoder.backward(x, {nullptr, nullptr, nullptr, nullptr, &w.d_layer4}, dx, c.enc, cols_);
+    squeeze.backward(c.enc.feature(4), w.d_squeeze, &w.d_layer4, cols());
+    encoder.backward(x, {nullptr, nullptr, nullptr, nullptr, &w.d_layer4}, dx, c.enc, cols());
+  }
+
+ /// Runs on `s` instead of its own scratch while `s` is set (null: its own again): the
+  /// convolutions' buffers, and with `encoder_too` the encoder's gradient workspace (only for
+  /// encoders of this width on images of the same size). Networks that never run at once may
+  /// share one SharedNetScratch (train::TrainStep: the calls of one thread); a copy of the
+  /// network starts on its own.
+  void share_scratch(SharedNetScratch<T>* s, bool encoder_too) {
+    shared_.ptr = s;
+    encoder.share_workspace(s && encoder_too ? &s->encoder : nullptr);
   }
 
  private:
+  ConvScratch<T>& cols() { return shared_.ptr ? shared_.ptr->cols : cols_; }
   Scratch<PoseNetWorkspace<T>> work_;
   ConvScratch<T> cols_;  // the im2col columns of every conv, encoder included
+  ScratchLink<SharedNetScratch<T>> shared_;
 };
 
 }  // namespace nn

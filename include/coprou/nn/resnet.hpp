@@ -150,7 +150,7 @@ template <typename T>
 struct ResNetEncoderWorkspace {
   std::array<BasicBlockWorkspace<T>, 4> stage;  // one per stage: its two blocks have one shape
   std::array<Tensor4<T>, 8> d_block_out;       // d(output of block i)
-  Tensor4<T> d_pool, d_stem, d_conv1;
+  Tensor4<T> d_pool, d_stem;  // d_stem then becomes d(conv1 output) in place
 };
 
 template <typename T>
@@ -207,7 +207,7 @@ class ResNetEncoder {
     relu_inplace(c.stem);
     maxpool.forward(c.stem, c.pool, c.pool_cache);
     for (int i = 0; i < 8; ++i)
-      blocks[i].forward(i == 0 ? c.pool : c.blocks[i - 1].out, c.blocks[i], work_.stage[i / 2], cols);
+      blocks[i].forward(i == 0 ? c.pool : c.blocks[i - 1].out, c.blocks[i], workspace().stage[i / 2], cols);
   }
 
   /// d_features[i] is the gradient of feature i or null (no gradient there); accumulates into
@@ -216,9 +216,12 @@ class ResNetEncoder {
                 ResNetEncoderCache<T>& c) {
     backward(x, d_features, dx, c, cols_);
   }
+  /// With `d_stem`, feature 0's gradient is that tensor instead (d_features[0] must be null),
+  /// which backward then overwrites (with the stem's gradient, then conv1's): one stem-sized
+  /// buffer less.
   void backward(const Tensor4<T>& x, const std::array<const Tensor4<T>*, 5>& d_features, Tensor4<T>* dx,
-                ResNetEncoderCache<T>& c, ConvScratch<T>& cols) {
-    auto& w = work_;
+                ResNetEncoderCache<T>& c, ConvScratch<T>& cols, Tensor4<T>* d_stem = nullptr) {
+    auto& w = workspace();
     auto add_into = [](Tensor4<T>& dst, const Tensor4<T>* src) {
       if (!src) return;
       expect_shape(*src, dims_of(dst), "ResNetEncoder backward: feature gradient");
@@ -236,17 +239,41 @@ class ResNetEncoder {
     }
     resize_zero(w.d_pool, dims_of(c.pool));
     blocks[0].backward(c.pool, w.d_block_out[0], &w.d_pool, c.blocks[0], w.stage[0], cols);
-    resize_zero(w.d_stem, dims_of(c.stem));
-    add_into(w.d_stem, d_features[0]);
-    maxpool.backward(w.d_pool, w.d_stem, c.pool_cache);
-    relu_mask_inplace(c.stem, w.d_stem);
-    bn1.backward(c.conv1_out, w.d_stem, &w.d_conv1, c.b1, false);
-    conv1.backward(x, w.d_conv1, dx, cols);
+    if (d_stem) {
+      check(!d_features[0], "ResNetEncoder backward: feature 0's gradient given twice");
+      expect_shape(*d_stem, dims_of(c.stem), "ResNetEncoder backward: d_stem");
+    } else {
+      resize_zero(w.d_stem, dims_of(c.stem));
+      add_into(w.d_stem, d_features[0]);
+      d_stem = &w.d_stem;
+    }
+    maxpool.backward(w.d_pool, *d_stem, c.pool_cache);
+    relu_mask_inplace(c.stem, *d_stem);
+    bn1.backward(c.conv1_out, *d_stem, d_stem, c.b1, false);  // in place: d of conv1's output
+    conv1.backward(x, *d_stem, dx, cols);
   }
+
+ /// Runs on `w` instead of its own gradient workspace while `w` is set (null: its own again).
+  /// Encoders of one width that never run at once on images of one size may share one
+  /// (SharedNetScratch); a copy of the encoder starts on its own.
+  void share_workspace(ResNetEncoderWorkspace<T>* w) { shared_.ptr = w; }
+  ResNetEncoderWorkspace<T>& workspace() { return shared_.ptr ? *shared_.ptr : work_; }
 
  private:
   Scratch<ResNetEncoderWorkspace<T>> work_;
   ConvScratch<T> cols_;  // used only by the forms without a `cols` argument
+  ScratchLink<ResNetEncoderWorkspace<T>> shared_;
+};
+
+/// Scratch that networks with a ResNet encoder (DepthNet, PoseNet) can share while they never
+/// run at once, as the calls of one thread in train::TrainStep: the buffers of their
+/// convolutions (any shapes: each buffer grows to the largest request) and, for encoders of one
+/// width on images of one size, the encoder's gradient workspace. The networks' own scratch
+/// then stays empty. Contents between calls are unspecified, as with each network's own.
+template <typename T>
+struct SharedNetScratch {
+  ConvScratch<T> cols;
+  ResNetEncoderWorkspace<T> encoder;
 };
 
 }  // namespace nn

@@ -77,42 +77,62 @@ struct NearestCache {
   }
 };
 
-// x [B,C,H,W] → y [B,C,Ho,Wo]
+namespace detail {
+// x [B,C,H,W] → channels 0 … C−1 of y [B,Cy,Ho,Wo] (Cy ≥ C), the cache updated
 template <typename T>
-void upsample_nearest_to_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Index Wo, NearestCache& cache) {
+void nearest_into(const Tensor4<T>& x, Tensor4<T>& y, NearestCache& cache) {
   const Index B = x.dimension(0), C = x.dimension(1), H = x.dimension(2), W = x.dimension(3);
-  check(Ho > 0 && Wo > 0, "upsample_nearest_to: empty output size");
-  ensure_shape(y, {B, C, Ho, Wo});
+  const Index Cy = y.dimension(1), Ho = y.dimension(2), Wo = y.dimension(3);
+  check(y.dimension(0) == B && Cy >= C, "upsample_nearest: output ", shape_string(shape_of(y)),
+        " cannot hold input ", shape_string(shape_of(x)));
   cache.update(H, W, Ho, Wo);
   const Index* iy = cache.iy.data();
   const Index* ix = cache.ix.data();
-  parallel_items(B * C, y.size(), [&](int64_t bc) {
+  parallel_items(B * C, B * C * Ho * Wo, [&](int64_t bc) {
     const T* p = x.data() + bc * H * W;
-    T* q = y.data() + bc * Ho * Wo;
+    T* q = y.data() + ((bc / C) * Cy + bc % C) * Ho * Wo;
     for (Index i = 0; i < Ho; ++i) {
       const T* row = p + iy[i] * W;
       for (Index j = 0; j < Wo; ++j) q[i * Wo + j] = row[ix[j]];
     }
   });
 }
+}  // namespace detail
 
-/// dy [B,C,Ho,Wo]; accumulates into dx [B,C,H,W] (the forward's input shape).
+// x [B,C,H,W] → y [B,C,Ho,Wo]
 template <typename T>
-void upsample_nearest_to_backward(const Tensor4<T>& dy, Tensor4<T>& dx, NearestCache& cache) {
-  const Index H = dx.dimension(2), W = dx.dimension(3), Ho = dy.dimension(2), Wo = dy.dimension(3);
-  check(dy.dimension(0) == dx.dimension(0) && dy.dimension(1) == dx.dimension(1),
-        "upsample_nearest_to_backward: batch/channel mismatch");
+void upsample_nearest_to_forward(const Tensor4<T>& x, Tensor4<T>& y, Index Ho, Index Wo, NearestCache& cache) {
+  check(Ho > 0 && Wo > 0, "upsample_nearest_to: empty output size");
+  ensure_shape(y, {x.dimension(0), x.dimension(1), Ho, Wo});
+  detail::nearest_into(x, y, cache);
+}
+
+namespace detail {
+// Accumulates the adjoint of nearest_into: channels 0 … C−1 of dy [B,Cy,Ho,Wo] into dx [B,C,H,W].
+template <typename T>
+void nearest_adjoint_add(const Tensor4<T>& dy, Tensor4<T>& dx, NearestCache& cache) {
+  const Index B = dx.dimension(0), C = dx.dimension(1), H = dx.dimension(2), W = dx.dimension(3);
+  const Index Cy = dy.dimension(1), Ho = dy.dimension(2), Wo = dy.dimension(3);
   cache.update(H, W, Ho, Wo);
   const Index* iy = cache.iy.data();
   const Index* ix = cache.ix.data();
-  parallel_items(dx.dimension(0) * dx.dimension(1), dy.size(), [&](int64_t bc) {
-    const T* g = dy.data() + bc * Ho * Wo;
+  parallel_items(B * C, B * C * Ho * Wo, [&](int64_t bc) {
+    const T* g = dy.data() + ((bc / C) * Cy + bc % C) * Ho * Wo;
     T* d = dx.data() + bc * H * W;
     for (Index i = 0; i < Ho; ++i) {
       T* row = d + iy[i] * W;
       for (Index j = 0; j < Wo; ++j) row[ix[j]] += g[i * Wo + j];
     }
   });
+}
+}  // namespace detail
+
+/// dy [B,C,Ho,Wo]; accumulates into dx [B,C,H,W] (the forward's input shape).
+template <typename T>
+void upsample_nearest_to_backward(const Tensor4<T>& dy, Tensor4<T>& dx, NearestCache& cache) {
+  check(dy.dimension(0) == dx.dimension(0) && dy.dimension(1) == dx.dimension(1),
+        "upsample_nearest_to_backward: batch/channel mismatch");
+  detail::nearest_adjoint_add(dy, dx, cache);
 }
 
 /// Convenience forms that build the tables on each call (they allocate: use a cache in loops).
@@ -263,6 +283,35 @@ void concat_channels_backward(const Tensor4<T>& dy, typename same_type<Tensor4<T
       for (Index i = 0; i < Cb * HW; ++i) d[i] += g[i];
     }
   }
+}
+
+/// nearest(x) [B,C,Ho,Wo] concatenated with skip [B,Cs,Ho,Wo] into y [B,C+Cs,Ho,Wo]: the same
+/// values as upsample_nearest_to_forward then concat_channels_forward, without the upsampled
+/// tensor between them (Ho, Wo: the skip's).
+template <typename T>
+void upsample_nearest_concat_forward(const Tensor4<T>& x, const Tensor4<T>& skip, Tensor4<T>& y, NearestCache& cache) {
+  const Index B = x.dimension(0), C = x.dimension(1), Cs = skip.dimension(1);
+  const Index Ho = skip.dimension(2), Wo = skip.dimension(3), HW = Ho * Wo;
+  check(skip.dimension(0) == B, "upsample_nearest_concat: batch ", B, " and skip ", shape_string(shape_of(skip)));
+  ensure_shape(y, {B, C + Cs, Ho, Wo});
+  detail::nearest_into(x, y, cache);
+  for (Index n = 0; n < B; ++n)
+    std::copy(skip.data() + n * Cs * HW, skip.data() + (n + 1) * Cs * HW, y.data() + (n * (C + Cs) + C) * HW);
+}
+
+/// The adjoint of upsample_nearest_concat_forward: dy [B,C+Cs,Ho,Wo]; accumulates channels
+/// 0 … C−1 into dx [B,C,H,W] (through nearest) and the rest into d_skip [B,Cs,Ho,Wo] if given.
+template <typename T>
+void upsample_nearest_concat_backward(const Tensor4<T>& dy, Tensor4<T>& dx,
+                                      typename same_type<Tensor4<T>*>::type d_skip, NearestCache& cache) {
+  const Index C = dx.dimension(1);
+  check(dy.dimension(0) == dx.dimension(0) && dy.dimension(1) >= C &&
+            (!d_skip || (d_skip->dimension(0) == dy.dimension(0) && d_skip->dimension(1) == dy.dimension(1) - C &&
+                         d_skip->dimension(2) == dy.dimension(2) && d_skip->dimension(3) == dy.dimension(3))),
+        "upsample_nearest_concat_backward: shapes ", shape_string(shape_of(dy)), ", ", shape_string(shape_of(dx)),
+        d_skip ? ", " + shape_string(shape_of(*d_skip)) : std::string());
+  detail::nearest_adjoint_add(dy, dx, cache);
+  if (d_skip) concat_channels_backward(dy, nullptr, d_skip, C);
 }
 
 }  // namespace nn

@@ -99,7 +99,15 @@ class TrainStep {
   /// the same bits; it is what PyTorch's autograd does, which never runs the part of the graph
   /// the loss does not reach. Off: every call runs backward.
   bool skip_zero_gradient_calls = true;
+  /// The networks whose calls run on one thread share their scratch (nn::SharedNetScratch; the
+  /// CNN DepthNet only): with the copies the DepthNet and the PoseNet copy (thread A), the
+  /// DepthNet copy and the PoseNet (thread B); with `concurrent_networks` off the DepthNet and
+  /// the PoseNet. The same bits (tested), less memory: the copies cost a second set of scratch
+  /// otherwise (bench/README.md). The links hold only inside `forward` and `networks_backward`.
+  bool share_scratch = true;
   Objective<T>& objective() { return objective_; }
+  /// The scratch that thread A's (0) and thread B's (1) networks share (share_scratch).
+  const nn::SharedNetScratch<T>& shared_scratch(int thread) const { return shared_[thread]; }
   /// After `networks_backward`: how many network calls it skipped (skip_zero_gradient_calls).
   size_t skipped_calls() const { return skipped_calls_; }
   /// After `forward` or `networks_backward`: how many of its network calls ran after the two
@@ -146,6 +154,7 @@ class TrainStep {
       depth_copy_.prepare(depth);
       pose_copy_.prepare(model.pose);
     }
+    const Links links(*this, model);
     auto depth_forward = [&](size_t f, DepthNetwork& net, int) {
       Frame& fr = frames_[f];
       if constexpr (kVit)
@@ -234,6 +243,7 @@ class TrainStep {
       Pair& p = pairs_[i];
       net.backward(p.input, p.d_pose, nullptr, p.cache);
     };
+    const Links links(*this, model);
     run_calls(model, true, depth_backward, pose_backward);
     if (split_) {
       depth_copy_.add_gradients(depth_network(model));
@@ -345,6 +355,36 @@ class TrainStep {
     for (const Call& c : late_) run(c);
   }
 
+  // The networks linked to shared_ by the rule of `share_scratch` (on) or unlinked (off).
+  void link_scratch(Model& m, bool on) {
+    if constexpr (!kVit) {
+      nn::DepthNet<T>& depth = m.depth;
+      nn::PoseNet<T>& pose = m.pose;
+      const bool encoder_too = depth.encoder.num_ch == pose.encoder.num_ch;  // the same widths
+      auto link = [&](auto& net, nn::SharedNetScratch<T>* s) { net.share_scratch(on ? s : nullptr, encoder_too); };
+      on = on && share_scratch;
+      if (split_) {
+        link(depth, &shared_[0]);
+        link(pose_copy_.copy(), &shared_[0]);
+        link(depth_copy_.copy(), &shared_[1]);
+        link(pose, &shared_[1]);
+      } else {
+        nn::SharedNetScratch<T>* s = concurrent_networks ? nullptr : &shared_[0];  // concurrent: apart
+        link(depth, s);
+        link(pose, s);
+      }
+    }
+  }
+  // link_scratch(on) for its lifetime, then off (an exception included).
+  struct Links {
+    TrainStep& step;
+    Model& model;
+    Links(TrainStep& s, Model& m) : step(s), model(m) { step.link_scratch(model, true); }
+    ~Links() { step.link_scratch(model, false); }
+    Links(const Links&) = delete;
+    Links& operator=(const Links&) = delete;
+  };
+
   static const Tensor4<T>& output(const nn::DepthNetCache<T>& c) { return c.output(0); }
   static const Tensor4<T>& output(const nn::DptCache<T>& c) { return c.out; }
 
@@ -370,6 +410,7 @@ class TrainStep {
   std::vector<Pair> pairs_;
   NetworkReplica<T, DepthNetwork> depth_copy_;
   NetworkReplica<T, nn::PoseNet<T>> pose_copy_;
+  nn::SharedNetScratch<T> shared_[2];  // share_scratch: thread A's networks, thread B's
   size_t skipped_calls_ = 0;
   bool split_ = false;  // this step's calls shared with the copies (concurrent_networks when it began)
   std::vector<Call> lanes_[2], late_;  // plan_calls
