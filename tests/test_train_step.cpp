@@ -585,6 +585,48 @@ std::vector<double> split_step_state(int threads, bool split, int steps = 2) {
 
 }  // namespace
 
+TEST_CASE("a network copy that borrows the weights holds none of its own and computes the network's outputs",
+          "[train]") {
+  nn::PoseNet<float> net(0.25);
+  net.set_training(true);  // as in a step (the copy's BatchNorm statistics start at 0)
+  Rng rng(21);
+  net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
+    if (r.kind == nn::ParamKind::parameter)
+      for (int64_t i = 0; i < r.size; ++i) r.value[i] = float(rng.uniform(-0.1, 0.1));
+  }));
+  Tensor4<float> x(2, 6, 32, 64);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-1, 1));
+  auto pose_of = [&](nn::PoseNet<float>& n) {
+    nn::PoseNetCache<float> c;
+    const Tensor2<float>& p = n.forward(x, c);
+    return std::vector<float>(p.data(), p.data() + p.size());
+  };
+  train::NetworkReplica<float, nn::PoseNet<float>> replica;
+  for (int round = 0; round < 2; ++round) {  // the second after the network's weights changed
+    nn::PoseNet<float>& copy = replica.prepare(net, true);
+    int64_t own = 0, params = 0;
+    copy.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
+      if (r.kind != nn::ParamKind::parameter) return;
+      ++params;
+      own += r.value ? 1 : 0;
+    }));
+    CHECK(params > 0);
+    CHECK(own == 0);
+    CHECK(copy.encoder.conv1.weight.value.size() == 0);
+    CHECK(copy.encoder.conv1.weight.values() == net.encoder.conv1.weight.value.data());
+    const std::vector<float> a = pose_of(net), b = pose_of(copy);
+    CHECK(same_bytes(a, b));
+    net.visit("", nn::ParamVisitor<float>([](nn::ParamRef<float>& r) {
+      if (r.kind == nn::ParamKind::parameter)
+        for (int64_t i = 0; i < r.size; ++i) r.value[i] *= 0.9f;
+    }));
+  }
+  // Without borrowing the copy is made again, with weights of its own.
+  nn::PoseNet<float>& own_copy = replica.prepare(net, false);
+  CHECK(own_copy.encoder.conv1.weight.value.size() == net.encoder.conv1.weight.value.size());
+  CHECK(same_bytes(pose_of(net), pose_of(own_copy)));
+}
+
 TEST_CASE("train step shared with network copies: same bytes on 1 and 2 threads, the unshared step to rounding",
           "[train][threads]") {
   // The last frame's DepthNet call and the last pair's PoseNet call run on copies of the networks

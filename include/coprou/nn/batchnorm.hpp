@@ -120,7 +120,7 @@ class BatchNorm2d {
       }
       cache.mean(c) = mean;
       cache.inv_std(c) = inv;
-      const T a = weight.value(c) * inv, shift = bias.value(c) - mean * a;
+      const T a = weight.values()[c] * inv, shift = bias.values()[c] - mean * a;
       for (Index b = 0; b < B; ++b) {
         const T* p = x.data() + (b * C + c) * HW;
         T* q = y.data() + (b * C + c) * HW;
@@ -156,7 +156,7 @@ class BatchNorm2d {
       weight.grad(c) += T(sum_dy_xhat);
       bias.grad(c) += T(sum_dy);
       if (!dx) return;
-      const T gamma = weight.value(c);
+      const T gamma = weight.values()[c];
       if (cache.training) {
         const T scale = gamma * inv / T(N);
         const T mdy = T(sum_dy), mdyx = T(sum_dy_xhat);

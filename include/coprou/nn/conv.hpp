@@ -275,10 +275,10 @@ class Conv2d {
                                   false);
     ensure_shape(y, {B, out_channels, Ho, Wo});
     if (uses_direct())
-      return direct::forward(x, weight.value.data(), has_bias ? bias.value.data() : nullptr, out_channels,
+      return direct::forward(x, weight.values(), has_bias ? bias.values() : nullptr, out_channels,
                              pad_mode == Padding::reflect, y);
     if (const int tile = winograd_tile(B, H, W)) return forward_winograd(tile, x, y, scratch);
-    ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
+    ConstMatMap<T> Wm(weight.values(), out_channels, K);
     const Index n = chunk_items(B, K * P);
     for (Index b0 = 0; b0 < B; b0 += n) {
       const Index m = std::min(n, B - b0);
@@ -292,7 +292,7 @@ class Conv2d {
           product(false, out_channels, P, K, Wm.data(), false, cols.data(), false, Y.data());
         }
         if (has_bias)
-          for (Index o = 0; o < out_channels; ++o) Y.row(o).array() += bias.value(o);
+          for (Index o = 0; o < out_channels; ++o) Y.row(o).array() += bias.values()[o];
         continue;
       }
       MatMap<T> cols = scratch.matrix(K, m * P);
@@ -304,7 +304,7 @@ class Conv2d {
         const Index j = i / out_channels, o = i % out_channels;
         const T* src = Y.data() + o * m * P + j * P;
         T* dst = y.data() + ((b0 + j) * out_channels + o) * P;
-        const T add = has_bias ? bias.value(o) : T(0);
+        const T add = has_bias ? bias.values()[o] : T(0);
         for (Index p = 0; p < P; ++p) dst[p] = src[p] + add;
       });
     }
@@ -325,7 +325,7 @@ class Conv2d {
     if (uses_direct()) return backward_direct(x, dy, dx, dx_add);
     if (const int tile = winograd_tile(B, H, W)) return backward_winograd(tile, x, dy, dx, dx_add, scratch);
     if (dx && !dx_add) dx->setZero();
-    ConstMatMap<T> Wm(weight.value.data(), out_channels, K);
+    ConstMatMap<T> Wm(weight.values(), out_channels, K);
     MatMap<T> dWm(weight.grad.data(), out_channels, K);
     const Index n = chunk_items(B, K * P);
     for (Index b0 = 0; b0 < B; b0 += n) {
@@ -385,12 +385,12 @@ class Conv2d {
     const Index B = x.dimension(0), H = x.dimension(2), W = x.dimension(3), Ci = in_channels, Co = out_channels;
     const Index taps = winograd_taps(tile), Tt = winograd_tiles(tile, H, W), n = winograd_chunk(tile, B, H, W);
     const bool reflect = pad_mode == Padding::reflect, f4 = tile == 4;
-    const T* b = has_bias ? bias.value.data() : nullptr;
+    const T* b = has_bias ? bias.values() : nullptr;
     T* U = scratch.winograd_u(taps * Co * Ci);
     if (f4)
-      winograd4::transform_weights(weight.value.data(), Co, Ci, U);
+      winograd4::transform_weights(weight.values(), Co, Ci, U);
     else
-      winograd::transform_weights(weight.value.data(), Co, Ci, U);
+      winograd::transform_weights(weight.values(), Co, Ci, U);
     for (Index b0 = 0; b0 < B; b0 += n) {
       const Index m = std::min(n, B - b0), Ts = m * Tt;
       T* V = scratch.matrix(taps * Ci, Ts).data();
@@ -420,7 +420,7 @@ class Conv2d {
     const bool reflect = pad_mode == Padding::reflect;
     if (has_bias) bias_gradient_add(dy);
     direct::weight_gradient_add(x, dy, reflect, weight.grad.data());
-    if (dx) direct::input_gradient(dy, weight.value.data(), in_channels, reflect, *dx, dx_add);
+    if (dx) direct::input_gradient(dy, weight.values(), in_channels, reflect, *dx, dx_add);
   }
 
   void backward_winograd(int tile, const Tensor4<T>& x, const Tensor4<T>& dy, Tensor4<T>* dx, bool dx_add,
@@ -432,9 +432,9 @@ class Conv2d {
     T* U = scratch.winograd_u(taps * Co * Ci);
     T* dU = scratch.winograd_du(taps * Co * Ci);
     if (f4)
-      winograd4::transform_weights(weight.value.data(), Co, Ci, U);
+      winograd4::transform_weights(weight.values(), Co, Ci, U);
     else
-      winograd::transform_weights(weight.value.data(), Co, Ci, U);
+      winograd::transform_weights(weight.values(), Co, Ci, U);
     std::fill_n(dU, taps * Co * Ci, T(0));
     for (Index b0 = 0; b0 < B; b0 += n) {
       const Index m = std::min(n, B - b0), Ts = m * Tt;

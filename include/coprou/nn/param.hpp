@@ -29,9 +29,12 @@ struct ParamRef {
   ParamKind kind = ParamKind::parameter;
   std::vector<int64_t> shape;
   int64_t size = 0;
-  T* value = nullptr;        ///< parameter / buffer values (size entries)
+  T* value = nullptr;        ///< parameter / buffer values (size entries); null while borrowed
   T* grad = nullptr;         ///< parameter gradient (size entries), null otherwise
   int64_t* count = nullptr;  ///< counter value (one entry), null otherwise
+  /// Parameters: lend(source) makes the layer read its values at `source` (size entries, kept
+  /// alive and unchanged by the caller while the layer runs) and frees its own (Param::borrowed).
+  std::function<void(const T*)> lend;
 };
 
 template <typename T>
@@ -57,7 +60,12 @@ template <typename T, int Rank>
 struct Param {
   Tensor<T, Rank> value;
   Tensor<T, Rank> grad;
+  /// Set by ParamRef::lend: the values are read there and `value` is empty (a network copy that
+  /// reads its source's weights, train/replica.hpp). Layers read through values().
+  const T* borrowed = nullptr;
+  const T* values() const { return borrowed ? borrowed : value.data(); }
   void resize(const std::array<Index, Rank>& dims) {
+    borrowed = nullptr;
     resize_zero(value, dims);
     resize_zero(grad, dims);
   }
@@ -65,10 +73,14 @@ struct Param {
     ParamRef<T> r;
     r.name = name;
     r.kind = ParamKind::parameter;
-    r.shape = shape_of(value);
-    r.size = value.size();
-    r.value = value.data();
+    r.shape = borrowed ? shape_of(grad) : shape_of(value);  // borrowed: `value` is empty
+    r.size = borrowed ? grad.size() : value.size();
+    r.value = borrowed ? nullptr : value.data();
     r.grad = grad.data();
+    r.lend = [this](const T* source) {
+      borrowed = source;
+      value = Tensor<T, Rank>();
+    };
     fn(r);
   }
 };

@@ -11,7 +11,11 @@
 // Which calls run on the copy is the caller's fixed rule, so every value is computed the same way
 // at any thread count. A network type needs copy construction, `visit` and `for_each_batchnorm`.
 // Costs per step: one copy of the weights and one pass over both gradients (elementwise, split
-// over the threads), plus the copy's memory: the weights twice and the copy's scratch.
+// over the threads), plus the copy's memory: the weights twice and the copy's scratch. With
+// `borrow_weights` the copy reads the network's own weights instead (Param::borrowed: no copy of
+// them, in time or memory; every layer of Net must read its parameters through Param::values(),
+// as the CNN DepthNet's and PoseNet's do); the network's weights must then not change while the
+// copy runs.
 #pragma once
 
 #include <algorithm>
@@ -31,12 +35,13 @@ class NetworkReplica {
  public:
   /// The copy, ready for this step of `net` (made on first use, and again whenever `net` is a
   /// different object or its tensors changed shape).
-  Net& prepare(Net& net) {
+  Net& prepare(Net& net, bool borrow_weights = false) {
     refs(net, net_refs_);
     if (copy_) refs(*copy_, copy_refs_);
-    if (!copy_ || source_ != &net || !same_layout()) {
+    if (!copy_ || source_ != &net || !same_layout() || borrowed_ != borrow_weights) {
       copy_ = std::make_unique<Net>(net);
       source_ = &net;
+      borrowed_ = borrow_weights;
       refs(*copy_, copy_refs_);
       nn::zero_grad<T>(*copy_);
     }
@@ -52,7 +57,9 @@ class NetworkReplica {
       }
       T* value = to.value;
       const T* source = from.value;
-      if (to.kind == nn::ParamKind::parameter)
+      if (to.kind == nn::ParamKind::parameter && borrowed_)
+        to.lend(source);  // again each step: `net`'s tensors may have moved
+      else if (to.kind == nn::ParamKind::parameter)
         parallel_range(to.size, [&](int64_t b, int64_t e) { std::copy(source + b, source + e, value + b); });
       else
         std::fill_n(value, to.size, T(0));
@@ -114,6 +121,7 @@ class NetworkReplica {
 
   std::unique_ptr<Net> copy_;
   const Net* source_ = nullptr;
+  bool borrowed_ = false;  // the copy reads source_'s weights (prepare's borrow_weights)
   // the tensors and BatchNorm layers of source_ and of the copy, listed by the last prepare
   std::vector<nn::ParamRef<T>> net_refs_, copy_refs_;
   std::vector<nn::BatchNorm2d<T>*> net_bns_, copy_bns_;

@@ -150,9 +150,9 @@ class TrainStep {
     DepthNetwork& depth = depth_network(model);
     split_ = concurrent_networks &&
              in.tgt->dimension(0) * in.tgt->dimension(2) * in.tgt->dimension(3) >= split_min_pixels;
-    if (split_) {
-      depth_copy_.prepare(depth);
-      pose_copy_.prepare(model.pose);
+    if (split_) {  // the CNN networks' copies read the networks' weights (the DPT head's copy its own)
+      depth_copy_.prepare(depth, !kVit);
+      pose_copy_.prepare(model.pose, true);
     }
     const Links links(*this, model);
     auto depth_forward = [&](size_t f, DepthNetwork& net, int) {
