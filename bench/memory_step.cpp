@@ -21,7 +21,6 @@
 // bench/memory_torch.py does the same step in PyTorch.
 #include <algorithm>
 #include <array>
-#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -44,47 +43,8 @@
 #include "coprou/loss/objective.hpp"
 #include "coprou/nn/depthnet.hpp"
 #include "coprou/nn/posenet.hpp"
+#include "coprou/testing/count_allocations.hpp"  // this executable's malloc family
 
-// Counting allocations: the executable's malloc family wraps glibc's (every allocator above it —
-// operator new, Eigen's aligned_malloc, libgomp — ends there). Inside the measured windows it
-// counts the calls and the bytes still held at the window's end (allocated minus freed, by
-// malloc_usable_size).
-#if defined(__GLIBC__)
-#define COPROU_COUNT_ALLOCATIONS 1
-#include <malloc.h>
-namespace {
-std::atomic<bool> g_counting{false};
-std::atomic<long> g_allocations{0};
-std::atomic<long> g_bytes_kept{0};
-inline void* counted_alloc(void* p) {
-  if (p && g_counting.load(std::memory_order_relaxed)) {
-    g_allocations.fetch_add(1, std::memory_order_relaxed);
-    g_bytes_kept.fetch_add(long(malloc_usable_size(p)), std::memory_order_relaxed);
-  }
-  return p;
-}
-inline void counted_release(void* p) {
-  if (p && g_counting.load(std::memory_order_relaxed))
-    g_bytes_kept.fetch_sub(long(malloc_usable_size(p)), std::memory_order_relaxed);
-}
-}  // namespace
-extern "C" {
-void* __libc_malloc(size_t);
-void* __libc_calloc(size_t, size_t);
-void* __libc_realloc(void*, size_t);
-void __libc_free(void*);
-void* malloc(size_t n) { return counted_alloc(__libc_malloc(n)); }
-void* calloc(size_t n, size_t s) { return counted_alloc(__libc_calloc(n, s)); }
-void* realloc(void* p, size_t n) {
-  counted_release(p);
-  return counted_alloc(__libc_realloc(p, n));
-}
-void free(void* p) {
-  counted_release(p);
-  __libc_free(p);
-}
-}
-#endif
 
 namespace {
 
@@ -194,17 +154,9 @@ int run(int argc, char** argv) {
     const auto t0 = std::chrono::steady_clock::now();
     long allocs = 0, kept = 0;
     auto counted = [&](auto&& fn) {
-#ifdef COPROU_COUNT_ALLOCATIONS
-      g_allocations = 0;
-      g_bytes_kept = 0;
-      g_counting = true;
-      fn();
-      g_counting = false;
-      allocs += g_allocations.load();
-      kept += g_bytes_kept.load();
-#else
-      fn();
-#endif
+      const testing::AllocationCount c = testing::count_allocations(fn);
+      allocs += c.allocations;
+      kept += c.bytes_kept;
     };
     nn::zero_grad<float>(depth_net);
     nn::zero_grad<float>(pose_net);

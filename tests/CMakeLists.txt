@@ -25,6 +25,12 @@ function(coprou_add_test name src)
 endfunction()
 
 file(GLOB COPROU_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
+# test_steady_state counts allocations by replacing malloc (coprou/testing/count_allocations.hpp),
+# which AddressSanitizer's own malloc rules out: the sanitizer build (scripts/sanitize.sh) leaves
+# it out rather than have it skip.
+if(CMAKE_CXX_FLAGS MATCHES "sanitize=[a-z,]*(address|thread)")
+  list(FILTER COPROU_TEST_SOURCES EXCLUDE REGEX "test_steady_state\\.cpp$")
+endif()
 foreach(src ${COPROU_TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   coprou_add_test(${name} ${src})

@@ -83,8 +83,8 @@ template <typename T>
 void nearest_into(const Tensor4<T>& x, Tensor4<T>& y, NearestCache& cache) {
   const Index B = x.dimension(0), C = x.dimension(1), H = x.dimension(2), W = x.dimension(3);
   const Index Cy = y.dimension(1), Ho = y.dimension(2), Wo = y.dimension(3);
-  check(y.dimension(0) == B && Cy >= C, "upsample_nearest: output ", shape_string(shape_of(y)),
-        " cannot hold input ", shape_string(shape_of(x)));
+  if (y.dimension(0) != B || Cy < C)  // the message only on failure: no allocation per call
+    fail("upsample_nearest: output ", shape_string(shape_of(y)), " cannot hold input ", shape_string(shape_of(x)));
   cache.update(H, W, Ho, Wo);
   const Index* iy = cache.iy.data();
   const Index* ix = cache.ix.data();
@@ -292,7 +292,7 @@ template <typename T>
 void upsample_nearest_concat_forward(const Tensor4<T>& x, const Tensor4<T>& skip, Tensor4<T>& y, NearestCache& cache) {
   const Index B = x.dimension(0), C = x.dimension(1), Cs = skip.dimension(1);
   const Index Ho = skip.dimension(2), Wo = skip.dimension(3), HW = Ho * Wo;
-  check(skip.dimension(0) == B, "upsample_nearest_concat: batch ", B, " and skip ", shape_string(shape_of(skip)));
+  if (skip.dimension(0) != B) fail("upsample_nearest_concat: batch ", B, " and skip ", shape_string(shape_of(skip)));
   ensure_shape(y, {B, C + Cs, Ho, Wo});
   detail::nearest_into(x, y, cache);
   for (Index n = 0; n < B; ++n)
@@ -305,11 +305,12 @@ template <typename T>
 void upsample_nearest_concat_backward(const Tensor4<T>& dy, Tensor4<T>& dx,
                                       typename same_type<Tensor4<T>*>::type d_skip, NearestCache& cache) {
   const Index C = dx.dimension(1);
-  check(dy.dimension(0) == dx.dimension(0) && dy.dimension(1) >= C &&
-            (!d_skip || (d_skip->dimension(0) == dy.dimension(0) && d_skip->dimension(1) == dy.dimension(1) - C &&
-                         d_skip->dimension(2) == dy.dimension(2) && d_skip->dimension(3) == dy.dimension(3))),
-        "upsample_nearest_concat_backward: shapes ", shape_string(shape_of(dy)), ", ", shape_string(shape_of(dx)),
-        d_skip ? ", " + shape_string(shape_of(*d_skip)) : std::string());
+  const bool ok = dy.dimension(0) == dx.dimension(0) && dy.dimension(1) >= C &&
+                  (!d_skip || (d_skip->dimension(0) == dy.dimension(0) && d_skip->dimension(1) == dy.dimension(1) - C &&
+                               d_skip->dimension(2) == dy.dimension(2) && d_skip->dimension(3) == dy.dimension(3)));
+  if (!ok)
+    fail("upsample_nearest_concat_backward: shapes ", shape_string(shape_of(dy)), ", ", shape_string(shape_of(dx)),
+         d_skip ? ", " + shape_string(shape_of(*d_skip)) : std::string());
   detail::nearest_adjoint_add(dy, dx, cache);
   if (d_skip) concat_channels_backward(dy, nullptr, d_skip, C);
 }

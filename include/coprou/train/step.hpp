@@ -35,12 +35,13 @@
 // loops (the DPT head's Eigen GEMMs may then round differently with another thread count).
 // Small steps keep the older rule, one thread for all DepthNet calls and one for all PoseNet
 // calls, without copies: below `split_min_pixels` (B·H·W of the target) the copies' per-step
-// cost (copying the weights, adding the gradients) outweighs what balancing gains
+// cost (preparing them, adding the gradients) outweighs what balancing gains
 // (bench/README.md, 2026-12-20 (late): at the demo's 4×104×32 the split step was 4 % slower, at
-// 4×208×64 5–12 % and at 4×416×128 ~10 % faster). The copies cost memory: the networks'
-// weights, gradients and per-layer workspaces a second time (peak RSS of a full-width 4×832×256
-// step 6.9 GiB against 5.5 GiB without them); set `split_min_pixels` above the batch's pixels to
-// go without, `release_copies()` frees them.
+// 4×208×64 5–12 % and at 4×416×128 ~10 % faster). The copies cost memory: gradients and
+// per-layer workspaces a second time (they borrow the networks' weights, and `share_scratch` puts
+// each thread's two networks on one scratch: peak RSS of a full-width 4×832×256 coprou-official
+// step 5.4 GiB, below PyTorch's 5.5, bench/README.md); set `split_min_pixels` above the
+// batch's pixels to go without, `release_copies()` frees them.
 #pragma once
 
 #include <algorithm>
