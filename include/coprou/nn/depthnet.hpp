@@ -149,7 +149,7 @@ class DepthNet {
                      &w.d_feat[0]);
   }
 
- /// Runs on `s` instead of its own scratch while `s` is set (null: its own again): the
+  /// Runs on `s` instead of its own scratch while `s` is set (null: its own again): the
   /// convolutions' buffers, and with `encoder_too` the encoder's gradient workspace (only for
   /// encoders of this width on images of the same size). Networks that never run at once may
   /// share one SharedNetScratch (train::TrainStep: the calls of one thread); a copy of the

@@ -253,7 +253,7 @@ class ResNetEncoder {
     conv1.backward(x, *d_stem, dx, cols);
   }
 
- /// Runs on `w` instead of its own gradient workspace while `w` is set (null: its own again).
+  /// Runs on `w` instead of its own gradient workspace while `w` is set (null: its own again).
   /// Encoders of one width that never run at once on images of one size may share one
   /// (SharedNetScratch); a copy of the encoder starts on its own.
   void share_workspace(ResNetEncoderWorkspace<T>* w) { shared_.ptr = w; }
