@@ -149,21 +149,13 @@ class DepthNet {
                      &w.d_feat[0]);
   }
 
-  /// Runs on `s` instead of its own scratch while `s` is set (null: its own again): the
-  /// convolutions' buffers, and with `encoder_too` the encoder's gradient workspace (only for
-  /// encoders of this width on images of the same size). Networks that never run at once may
-  /// share one SharedNetScratch (train::TrainStep: the calls of one thread); a copy of the
-  /// network starts on its own.
-  void share_scratch(SharedNetScratch<T>* s, bool encoder_too) {
-    shared_.ptr = s;
-    encoder.share_workspace(s && encoder_too ? &s->encoder : nullptr);
-  }
+  /// Runs on `s` instead of its own scratch while `s` is set (null: its own again): NetScratch::share.
+  void share_scratch(SharedNetScratch<T>* s, bool encoder_too) { scratch_.share(s, encoder, encoder_too); }
 
  private:
-  ConvScratch<T>& cols() { return shared_.ptr ? shared_.ptr->cols : cols_; }
+  ConvScratch<T>& cols() { return scratch_.cols(); }
   Scratch<DepthNetWorkspace<T>> work_;
-  ConvScratch<T> cols_;  // the im2col columns of every conv, encoder included
-  ScratchLink<SharedNetScratch<T>> shared_;
+  NetScratch<T> scratch_;  // the im2col columns of every conv, encoder included
 };
 
 /// depth = 1/(10·s + 0.01), Σ = out[:,1]: out [B,2,H,W] → depth, sigma [B,1,H,W].

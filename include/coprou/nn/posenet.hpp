@@ -100,21 +100,13 @@ class PoseNet {
     encoder.backward(x, {nullptr, nullptr, nullptr, nullptr, &w.d_layer4}, dx, c.enc, cols());
   }
 
-  /// Runs on `s` instead of its own scratch while `s` is set (null: its own again): the
-  /// convolutions' buffers, and with `encoder_too` the encoder's gradient workspace (only for
-  /// encoders of this width on images of the same size). Networks that never run at once may
-  /// share one SharedNetScratch (train::TrainStep: the calls of one thread); a copy of the
-  /// network starts on its own.
-  void share_scratch(SharedNetScratch<T>* s, bool encoder_too) {
-    shared_.ptr = s;
-    encoder.share_workspace(s && encoder_too ? &s->encoder : nullptr);
-  }
+  /// Runs on `s` instead of its own scratch while `s` is set (null: its own again): NetScratch::share.
+  void share_scratch(SharedNetScratch<T>* s, bool encoder_too) { scratch_.share(s, encoder, encoder_too); }
 
  private:
-  ConvScratch<T>& cols() { return shared_.ptr ? shared_.ptr->cols : cols_; }
+  ConvScratch<T>& cols() { return scratch_.cols(); }
   Scratch<PoseNetWorkspace<T>> work_;
-  ConvScratch<T> cols_;  // the im2col columns of every conv, encoder included
-  ScratchLink<SharedNetScratch<T>> shared_;
+  NetScratch<T> scratch_;  // the im2col columns of every conv, encoder included
 };
 
 }  // namespace nn

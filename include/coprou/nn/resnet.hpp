@@ -276,5 +276,25 @@ struct SharedNetScratch {
   ResNetEncoderWorkspace<T> encoder;
 };
 
+/// A network's own convolution buffers and its link to a SharedNetScratch (DepthNet, PoseNet):
+/// cols() is the shared buffers while linked, its own otherwise. A copy starts unlinked and empty.
+template <typename T>
+class NetScratch {
+ public:
+  ConvScratch<T>& cols() { return shared_.ptr ? shared_.ptr->cols : own_; }
+  /// Links the network to `s` (null: its own scratch again): the convolutions' buffers, and with
+  /// `encoder_too` its `encoder`'s gradient workspace (only for encoders of one width on images of
+  /// one size). Networks that never run at once may share one SharedNetScratch
+  /// (train::TrainStep: the calls of one thread).
+  void share(SharedNetScratch<T>* s, ResNetEncoder<T>& encoder, bool encoder_too) {
+    shared_.ptr = s;
+    encoder.share_workspace(s && encoder_too ? &s->encoder : nullptr);
+  }
+
+ private:
+  ConvScratch<T> own_;  // the im2col columns of every conv, encoder included
+  ScratchLink<SharedNetScratch<T>> shared_;
+};
+
 }  // namespace nn
 }  // namespace coprou
