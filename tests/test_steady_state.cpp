@@ -11,20 +11,12 @@
 #include "coprou/nn/depthnet.hpp"
 #include "coprou/nn/posenet.hpp"
 #include "coprou/testing/count_allocations.hpp"
+#include "coprou/train/init.hpp"
 #include "skip.hpp"
 
 using namespace coprou;
 
 namespace {
-
-template <typename Net>
-void randomise(Net& net, Rng& rng) {
-  net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
-    if (r.kind == nn::ParamKind::parameter)
-      for (int64_t i = 0; i < r.size; ++i) r.value[i] = float(rng.uniform(-0.1, 0.1));
-  }));
-  net.set_training(true);
-}
 
 template <int R>
 void fill(Tensor<float, R>& t, Rng& rng) {
@@ -41,8 +33,10 @@ TEST_CASE("the networks allocate nothing in steady state: a second forward and b
   Rng rng(5);
   nn::DepthNet<float> depth(0.25);
   nn::PoseNet<float> pose(0.25);
-  randomise(depth, rng);
-  randomise(pose, rng);
+  train::init_weights(depth, 5);
+  train::init_weights(pose, 6);
+  depth.set_training(true);
+  pose.set_training(true);
   Tensor4<float> x(2, 3, 64, 96), pair(2, 6, 64, 96), d_out(2, 2, 64, 96);
   Tensor2<float> d_pose(2, 6);
   fill(x, rng);

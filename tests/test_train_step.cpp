@@ -562,6 +562,15 @@ class ThreadCount {
   int saved_ = 1;
 };
 
+// Moves the weights a little along their gradients (between two steps).
+template <typename T>
+void nudge_weights(train::VoModel<T>& model) {
+  model.visit("", nn::ParamVisitor<T>([](nn::ParamRef<T>& r) {
+    if (r.kind == nn::ParamKind::parameter)
+      for (int64_t i = 0; i < r.size; ++i) r.value[i] -= T(1e-3) * r.grad[i];
+  }));
+}
+
 template <typename T>
 std::vector<double> split_step_state(int threads, bool split, int steps = 2) {
   const ThreadCount thread_count(threads);
@@ -574,11 +583,7 @@ std::vector<double> split_step_state(int threads, bool split, int steps = 2) {
   step.split_min_pixels = split ? 0 : B * H * W + 1;
   for (int s = 0; s < steps; ++s) {
     step.run(model, in);
-    // move the weights a little so that the next step's copies must take the new values
-    model.visit("", nn::ParamVisitor<T>([](nn::ParamRef<T>& r) {
-      if (r.kind == nn::ParamKind::parameter)
-        for (int64_t i = 0; i < r.size; ++i) r.value[i] -= T(1e-3) * r.grad[i];
-    }));
+    nudge_weights(model);  // so that the next step's copies must take the new values
   }
   return model_state(model);
 }
@@ -589,11 +594,8 @@ TEST_CASE("a network copy that borrows the weights holds none of its own and com
           "[train]") {
   nn::PoseNet<float> net(0.25);
   net.set_training(true);  // as in a step (the copy's BatchNorm statistics start at 0)
+  train::init_weights(net, 21);
   Rng rng(21);
-  net.visit("", nn::ParamVisitor<float>([&](nn::ParamRef<float>& r) {
-    if (r.kind == nn::ParamKind::parameter)
-      for (int64_t i = 0; i < r.size; ++i) r.value[i] = float(rng.uniform(-0.1, 0.1));
-  }));
   Tensor4<float> x(2, 6, 32, 64);
   for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-1, 1));
   auto pose_of = [&](nn::PoseNet<float>& n) {
@@ -677,10 +679,7 @@ ShareRun share_run(bool split, bool share, double pose_width = 0.25) {
   step.share_scratch = share;
   for (int s = 0; s < 2; ++s) {
     step.run(model, scene.in);
-    model.visit("", nn::ParamVisitor<T>([](nn::ParamRef<T>& r) {
-      if (r.kind == nn::ParamKind::parameter)
-        for (int64_t i = 0; i < r.size; ++i) r.value[i] -= T(1e-3) * r.grad[i];
-    }));
+    nudge_weights(model);
   }
   ShareRun r;
   r.state = model_state(model);
