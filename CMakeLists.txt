@@ -6,6 +6,7 @@ option(COPROU_BUILD_EXAMPLES "Build the coprou command-line tool" ON)
 option(COPROU_BUILD_BENCHMARKS "Build coprou-bench" ON)
 option(COPROU_INSTALL "Generate install rules" ON)
 option(COPROU_USE_BLAS "Let Eigen hand large products to an installed BLAS (EIGEN_USE_BLAS)" OFF)
+option(COPROU_FP_CONTRACT_OFF "Build this project's programs with -ffp-contract=off (bytes independent of inlining)" ON)
 set(COPROU_SHARED_DIR "${PROJECT_SOURCE_DIR}/../shared" CACHE PATH
     "Folder with the read-only parity and KITTI reference data")
 
@@ -16,6 +17,16 @@ set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 set(CMAKE_CXX_EXTENSIONS OFF)
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
+# g++ fuses a·b + c into an FMA wherever inlining brings the two together (-ffp-contract=fast,
+# its default), so an edit elsewhere in a translation unit could change a result's rounding: two
+# builds of the same arithmetic trained different weights (bench/README.md, 2026-12-21,
+# seventh). Off, the project's programs round as the source is written (the explicit FMA
+# intrinsics of the AVX-512 paths and Eigen's kernels stay). Applies to the tool, tests and
+# benchmarks only: programs that include the headers choose for themselves (docs/conventions.md).
+if(COPROU_FP_CONTRACT_OFF AND CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  add_compile_options(-ffp-contract=off)
+  add_compile_definitions(COPROU_FP_CONTRACT_OFF)  # tests/test_loss_fused.cpp checks it holds
+endif()
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(OpenMP)

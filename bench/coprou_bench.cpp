@@ -469,7 +469,8 @@ class LayerTimes {
 
 int train_step(int argc, char** argv) {
   const auto a = parse(argc, argv, {"batch", "width", "height", "depth-width", "pose-width", "preset", "scales",
-                                    "repeats", "threads", "fused", "concurrent", "phases", "layers", "skip-zero"});
+                                    "repeats", "threads", "fused", "concurrent", "phases", "layers", "skip-zero",
+                                    "split-min-pixels"});
   const long B = get(a, "batch", 4), W = get(a, "width", 104), H = get(a, "height", 32);
   const double dw = get_real(a, "depth-width", 0.25), pw = get_real(a, "pose-width", 0.25);
   const int threads = set_threads(get(a, "threads", 2));
@@ -493,6 +494,7 @@ int train_step(int argc, char** argv) {
   train::TrainStep<float> step(cfg);
   step.concurrent_networks = get_switch(a, "concurrent");
   step.skip_zero_gradient_calls = get_switch(a, "skip-zero");
+  if (a.count("split-min-pixels")) step.split_min_pixels = get(a, "split-min-pixels", 0);
   nn::AdamW<float> opt = bench::adamw();
   const bool phases = a.count("phases") && get_switch(a, "phases");
   // --phases 1: the step's four parts timed one by one (TrainStep::run is the first three)
@@ -529,6 +531,7 @@ int train_step(int argc, char** argv) {
   extra["scales"] = cfg.scales;
   extra["fused"] = cfg.fused;
   extra["concurrent"] = step.concurrent_networks;
+  extra["split_min_pixels"] = step.split_min_pixels;
   extra["skipped_backward_calls"] = step.skipped_calls();  // of the last run: calls no gradient reached
   extra["late_backward_calls"] = step.late_calls();  // of the last run: calls after the two threads
   if (phases) {
@@ -713,7 +716,7 @@ int main(int argc, char** argv) {
       "                         [--inputs DIR] [--repeats 5] [--threads 2]\n"
       "       coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]\n"
       "                               [--preset coprou-paper] [--scales 3] [--fused 1|0] [--concurrent 1|0]\n"
-      "                               [--skip-zero 1|0] [--phases 0|1] [--layers 0|1]\n"
+      "                               [--skip-zero 1|0] [--split-min-pixels N] [--phases 0|1] [--layers 0|1]\n"
       "                               [--repeats 5] [--threads 2]\n"
       "       coprou-bench depthnet-train [--batch 12 --width 192 --height 64] [--depth-width 1] [--repeats 5]\n"
       "                                   [--threads 2]\n"

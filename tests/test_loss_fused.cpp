@@ -270,3 +270,15 @@ TEST_CASE("a user term keeps the op-by-op path (it reads the term's maps)", "[ob
   REQUIRE(v.custom.size() == 1);
   CHECK(v.custom[0].value == 4.0);  // every pair saw its σ_eff map
 }
+
+#ifdef COPROU_FP_CONTRACT_OFF
+// The project builds with -ffp-contract=off (CMakeLists.txt): a·b + c rounds twice, as written,
+// so a result's bits do not depend on what the compiler inlines. Meaningful in the -march=native
+// twin, where FMA exists: contracted, (1 + 2⁻¹²)² − (1 + 2⁻¹¹) is 2⁻²⁴; rounded twice, 0.
+TEST_CASE("the build rounds a*b + c twice: no contraction into FMAs") {
+  volatile float a = 1.0f + 1.0f / 4096, c = -(1.0f + 1.0f / 2048);
+  const float x = a, y = a, z = c;
+  const float r = x * y + z;
+  CHECK(r == 0.0f);
+}
+#endif
