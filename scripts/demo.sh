@@ -3,7 +3,7 @@
 # benchmark (training sequences and one held-out sequence with moving cars and curves), train
 # the DepthNet and the PoseNet from random weights on the CPU, then compare the trained and the
 # initial PoseNet and a constant-velocity baseline on the held-out sequence.
-#   scripts/demo.sh           examples/configs/demo.json, into runs/demo (about 9 minutes here)
+#   scripts/demo.sh           examples/configs/demo.json, into runs/demo (about 5 minutes here)
 #   scripts/demo.sh --quick   tiny sizes and few steps, into runs/demo-quick (under 3 minutes)
 # Output: RUN/summary.json (printed as a table), RUN/trajectories.svg, RUN/maps_*.png,
 # RUN/vo_*.txt and their coprou eval plots, RUN/log.jsonl (docs/training.md).
