@@ -656,6 +656,49 @@ TEST_CASE("MaxPool 3x3/2 pad 1 and spatial mean gradients", "[nn][pooling]") {
   }));
 }
 
+TEST_CASE("MaxPool: every window's value and argmax follow the first-maximum rule, ties and NaN included",
+          "[nn][pooling]") {
+  // The interior windows run a branch-free path (nn/pooling.hpp); this oracle is the rule itself.
+  struct Case {
+    Index h, w, kernel, stride, padding;
+  };
+  Rng rng(23);
+  for (const Case k : {Case{7, 6, 3, 2, 1}, Case{64, 208, 3, 2, 1}, Case{9, 40, 3, 2, 1}, Case{4, 33, 3, 2, 0},
+                       Case{2, 2, 3, 2, 1}, Case{1, 5, 3, 2, 1}, Case{8, 9, 2, 2, 0}, Case{10, 7, 3, 1, 1}}) {
+    Tensor4<float> x(2, 3, k.h, k.w), y;
+    // a few levels, so that windows tie; some NaN
+    for (Index i = 0; i < x.size(); ++i) x.data()[i] = static_cast<float>(rng.below(5)) - 2.0f;
+    for (Index i = 0; i < x.size(); i += 37) x.data()[i] = std::numeric_limits<float>::quiet_NaN();
+    nn::MaxPool2d pool;
+    pool.kernel = k.kernel;
+    pool.stride = k.stride;
+    pool.padding = k.padding;
+    nn::MaxPoolCache<float> cache;
+    pool.forward(x, y, cache);
+    const Index Ho = pool.out_size(k.h), Wo = pool.out_size(k.w);
+    REQUIRE(shape_of(y) == std::vector<int64_t>{2, 3, Ho, Wo});
+    Index mismatches = 0;
+    for (Index bc = 0; bc < 6; ++bc)
+      for (Index oy = 0; oy < Ho; ++oy)
+        for (Index ox = 0; ox < Wo; ++ox) {
+          const float* plane = x.data() + bc * k.h * k.w;
+          Index best = -1;
+          for (Index ky = 0; ky < k.kernel; ++ky)
+            for (Index kx = 0; kx < k.kernel; ++kx) {
+              const Index iy = oy * k.stride - k.padding + ky, ix = ox * k.stride - k.padding + kx;
+              if (iy < 0 || iy >= k.h || ix < 0 || ix >= k.w) continue;
+              if (best < 0 || plane[iy * k.w + ix] > plane[best]) best = iy * k.w + ix;
+            }
+          const Index at = (bc * Ho + oy) * Wo + ox;
+          const float got = y.data()[at];
+          const bool same_value = std::isnan(plane[best]) ? std::isnan(got) : got == plane[best];
+          if (cache.argmax.data()[at] != best || !same_value) ++mismatches;
+        }
+    INFO(k.h << "x" << k.w << " kernel " << k.kernel << " stride " << k.stride << " padding " << k.padding);
+    CHECK(mismatches == 0);
+  }
+}
+
 TEST_CASE("nearest and bilinear upsampling, channel concatenation", "[nn][upsample]") {
   Rng rng(19);
   Tensor4<double> x(2, 2, 3, 4), y, dx;

@@ -6,6 +6,7 @@
 //   mean:     y[b,c] = (1/(H·W)) Σ_{h,w} x[b,c,h,w],   dx[b,c,h,w] += dy[b,c]/(H·W)
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 
 #include "coprou/core/error.hpp"
@@ -36,31 +37,68 @@ struct MaxPool2d {
     ensure_shape(y, {B, C, Ho, Wo});
     cache.argmax.resize(B, C, Ho, Wo);  // no reallocation when the size is unchanged
     cache.input_dims = dims_of(x);
+    // Windows wholly inside the input: ox in [x_lo, x_hi) of rows oy in [y_lo, y_hi) (empty
+    // ranges when the input is too small); the ResNet case, 3×3 stride 2, without bounds checks.
+    const bool fast = kernel == 3 && stride == 2;
+    const Index x_lo = (padding + stride - 1) / stride, y_lo = x_lo;
+    const Index x_hi = std::max(x_lo, std::min(Wo, (W - kernel + padding) / stride + 1));
+    const Index y_hi = std::max(y_lo, std::min(Ho, (H - kernel + padding) / stride + 1));
     parallel_items(B * C, 9 * y.size(), [&](int64_t bc) {
       const T* plane = x.data() + bc * H * W;
       T* out = y.data() + bc * Ho * Wo;
       int32_t* arg = cache.argmax.data() + bc * Ho * Wo;
-      for (Index oy = 0; oy < Ho; ++oy)
-        for (Index ox = 0; ox < Wo; ++ox) {
-          T best = T(0);
-          Index best_i = -1;
-          for (Index ky = 0; ky < kernel; ++ky) {
-            const Index iy = oy * stride - padding + ky;
-            if (iy < 0 || iy >= H) continue;
-            for (Index kx = 0; kx < kernel; ++kx) {
-              const Index ix = ox * stride - padding + kx;
-              if (ix < 0 || ix >= W) continue;
-              const T v = plane[iy * W + ix];
-              if (best_i < 0 || v > best) {
-                best = v;
-                best_i = iy * W + ix;
-              }
+      auto window = [&](Index oy, Index ox) {  // any window, cells outside skipped
+        T best = T(0);
+        Index best_i = -1;
+        for (Index ky = 0; ky < kernel; ++ky) {
+          const Index iy = oy * stride - padding + ky;
+          if (iy < 0 || iy >= H) continue;
+          for (Index kx = 0; kx < kernel; ++kx) {
+            const Index ix = ox * stride - padding + kx;
+            if (ix < 0 || ix >= W) continue;
+            const T v = plane[iy * W + ix];
+            if (best_i < 0 || v > best) {
+              best = v;
+              best_i = iy * W + ix;
             }
           }
-          out[oy * Wo + ox] = best;
-          arg[oy * Wo + ox] = static_cast<int32_t>(best_i);
         }
+        out[oy * Wo + ox] = best;
+        arg[oy * Wo + ox] = static_cast<int32_t>(best_i);
+      };
+      for (Index oy = 0; oy < Ho; ++oy) {
+        const bool inside = fast && oy >= y_lo && oy < y_hi;
+        for (Index ox = 0; ox < Wo; ++ox) {
+          if (inside && ox == x_lo) ox = interior_row(plane, W, oy * 2 - padding, ox, x_hi, out + oy * Wo,
+                                                      arg + oy * Wo);
+          if (ox < Wo) window(oy, ox);
+        }
+      }
     });
+  }
+
+  // 3×3 stride-2 windows of row iy0 … iy0+2 at ox in [lo, hi), all cells inside: the same
+  // selection as the general loop (the first maximum in window order; a NaN first cell stays)
+  // as selects the vectoriser can take. Returns hi.
+  template <typename T>
+  Index interior_row(const T* plane, Index W, Index iy0, Index lo, Index hi, T* out, int32_t* arg) const {
+    for (Index ox = lo; ox < hi; ++ox) {
+      const int32_t base = static_cast<int32_t>(iy0 * W + ox * 2 - padding);
+      T best = plane[base];
+      int32_t bi = base;
+      for (int32_t ky = 0; ky < 3; ++ky)
+        for (int32_t kx = 0; kx < 3; ++kx) {
+          if (ky == 0 && kx == 0) continue;
+          const int32_t i = base + ky * static_cast<int32_t>(W) + kx;
+          const T v = plane[i];
+          const bool take = v > best;
+          best = take ? v : best;
+          bi = take ? i : bi;
+        }
+      out[ox] = best;
+      arg[ox] = bi;
+    }
+    return hi;
   }
 
   // dy [B,C,Ho,Wo]; accumulates into dx [B,C,H,W].
