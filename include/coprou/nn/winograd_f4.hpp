@@ -146,18 +146,22 @@ void weight_gradient_add(const T* dU, Index Cout, Index Cin, T* dw) {
 }
 
 // One padded row (input columns −1 … 4E − 2; beyond the padding zeros) split into its 4 phases,
-// phase r holding padded columns 4t + r for t < E: ph[r·E + t]. `row` is scratch of 4E values.
+// phase r holding padded columns 4t + r (input column 4t + r − 1) for t < E: ph[r·E + t]. Read
+// straight from the row; only the cells outside it go through the padding rule.
 template <typename T>
-inline void split_row(const T* src, Index W, Index E, bool reflect, T* row, T* ph) {
+inline void split_row(const T* src, Index W, Index E, bool reflect, T* ph) {
   auto cell = [&](Index ix) {
     const Index s = winograd::padded_source(ix, W, reflect);
     return s < 0 ? T(0) : src[s];
   };
-  row[0] = cell(-1);
-  std::copy_n(src, W, row + 1);
-  for (Index q = W + 1; q < 4 * E; ++q) row[q] = cell(q - 1);
-  for (int r = 0; r < 4; ++r)
-    for (Index t = 0; t < E; ++t) ph[r * E + t] = row[4 * t + r];
+  for (int r = 0; r < 4; ++r) {
+    T* out = ph + r * E;
+    const Index lo = r == 0 ? 1 : 0, hi = std::min(E, (W - r + 4) / 4);  // 0 ≤ 4t + r − 1 < W
+    for (Index t = 0; t < lo; ++t) out[t] = cell(4 * t + r - 1);
+    const T* s = src + r - 1;
+    for (Index t = lo; t < hi; ++t) out[t] = s[4 * t];
+    for (Index t = std::max(lo, hi); t < E; ++t) out[t] = cell(4 * t + r - 1);
+  }
 }
 
 /// V for items b0 … b0+m−1 of x [B, C, H, W].
@@ -170,15 +174,14 @@ void input_transform(const Tensor4<T>& x, Index b0, Index m, bool reflect, T* V)
     const Index j = i / C, c = i % C;
     const T* plane = x.data() + ((b0 + j) * C + c) * H * W;
     // the padded plane, rows −1 … 4·TY, each row split into phases; then 6 combined rows
-    T* split = thread_buffer<T, ThreadBufferSlot::winograd_plane>(PH * R + 7 * R);
+    T* split = thread_buffer<T, ThreadBufferSlot::winograd_plane>(PH * R + 6 * R);
     T* comb = split + PH * R;
-    T* row = comb + 6 * R;
     for (Index py = 0; py < PH; ++py) {
       const Index sy = winograd::padded_source(py - 1, H, reflect);
       if (sy < 0)
         std::fill_n(split + py * R, R, T(0));
       else
-        split_row(plane + sy * W, W, E, reflect, row, split + py * R);
+        split_row(plane + sy * W, W, E, reflect, split + py * R);
     }
     const Index S = C * Ts;  // stride between ξ
     for (Index ty = 0; ty < TY; ++ty) {
@@ -315,10 +318,9 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
     const Index j = i / C, c = i % C;
     T* plane = dx.data() + ((b0 + j) * C + c) * H * W;
     // the padded plane's gradient, split into phases as in input_transform; h[a][k][t]: B over
-    // the columns of one tile row's dV; row: one padded row put back together
-    T* pad = thread_buffer<T, ThreadBufferSlot::winograd_plane>(PH * R + 36 * TX + R);
+    // the columns of one tile row's dV
+    T* pad = thread_buffer<T, ThreadBufferSlot::winograd_plane>(PH * R + 36 * TX);
     T* h = pad + PH * R;
-    T* row = h + 36 * TX;
     std::fill_n(pad, PH * R, T(0));
     const Index S = C * Ts;
     for (Index ty = 0; ty < TY; ++ty) {
@@ -351,16 +353,20 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
       const Index sy = winograd::padded_source(py - 1, H, reflect);
       if (sy < 0) return;
       const T* ph = pad + py * R;
-      for (int r = 0; r < 4; ++r)
-        for (Index t = 0; t < E; ++t) row[4 * t + r] = ph[r * E + t];
       T* dst = plane + sy * W;
-      if (add_row)
-        for (Index ix = 0; ix < W; ++ix) dst[ix] += row[ix + 1];
-      else
-        std::copy_n(row + 1, W, dst);
+      for (int r = 0; r < 4; ++r) {  // padded column 4t + r is input column 4t + r − 1
+        const T* in = ph + r * E;
+        const Index lo = r == 0 ? 1 : 0, hi = std::min(E, (W - r + 4) / 4);
+        T* d = dst + r - 1;
+        if (add_row)
+          for (Index t = lo; t < hi; ++t) d[4 * t] += in[t];
+        else
+          for (Index t = lo; t < hi; ++t) d[4 * t] = in[t];
+      }
       if (!reflect) return;
-      dst[winograd::padded_source(-1, W, true)] += row[0];
-      dst[winograd::padded_source(W, W, true)] += row[W + 1];
+      auto padded = [&](Index q) { return ph[(q % 4) * E + q / 4]; };  // padded column q
+      dst[winograd::padded_source(-1, W, true)] += padded(0);
+      dst[winograd::padded_source(W, W, true)] += padded(W + 1);
     };
     winograd::fold_rows(PH, H, add, fold_row);
   });
