@@ -69,8 +69,8 @@ struct MaxPool2d {
       for (Index oy = 0; oy < Ho; ++oy) {
         const bool inside = fast && oy >= y_lo && oy < y_hi;
         for (Index ox = 0; ox < Wo; ++ox) {
-          if (inside && ox == x_lo) ox = interior_row(plane, W, oy * 2 - padding, ox, x_hi, out + oy * Wo,
-                                                      arg + oy * Wo);
+          if (inside && ox == x_lo)
+            ox = interior_row(plane, W, oy * stride - padding, ox, x_hi, out + oy * Wo, arg + oy * Wo);
           if (ox < Wo) window(oy, ox);
         }
       }
@@ -83,7 +83,7 @@ struct MaxPool2d {
   template <typename T>
   Index interior_row(const T* plane, Index W, Index iy0, Index lo, Index hi, T* out, int32_t* arg) const {
     for (Index ox = lo; ox < hi; ++ox) {
-      const int32_t base = static_cast<int32_t>(iy0 * W + ox * 2 - padding);
+      const int32_t base = static_cast<int32_t>(iy0 * W + ox * 2 - padding);  // stride 2: a constant for the vectoriser
       T best = plane[base];
       int32_t bi = base;
       for (int32_t ky = 0; ky < 3; ++ky)
