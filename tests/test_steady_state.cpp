@@ -1,8 +1,8 @@
 // No allocation in steady state: once the networks have run at a size, a second forward and
 // backward there allocates nothing (their buffers are owned and reused; an error message is
 // built only on failure). Allocations are counted by coprou/testing/count_allocations.hpp, which
-// replaces this executable's malloc family; under AddressSanitizer (its own malloc) the test is
-// skipped.
+// replaces this executable's malloc family. The sanitizer build leaves this test out
+// (tests/CMakeLists.txt: AddressSanitizer has its own malloc); without glibc it is skipped.
 #include <catch2/catch.hpp>
 
 #include <vector>

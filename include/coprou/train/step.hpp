@@ -37,11 +37,13 @@
 // calls, without copies: below `split_min_pixels` (B·H·W of the target) the copies' per-step
 // cost (preparing them, adding the gradients) outweighs what balancing gains
 // (bench/README.md, 2026-12-20 (late): at the demo's 4×104×32 the split step was 4 % slower, at
-// 4×208×64 5–12 % and at 4×416×128 ~10 % faster). The copies cost memory: gradients and
-// per-layer workspaces a second time (they borrow the networks' weights, and `share_scratch` puts
-// each thread's two networks on one scratch: peak RSS of a full-width 4×832×256 coprou-official
-// step 5.4 GiB, below PyTorch's 5.5, bench/README.md); set `split_min_pixels` above the
-// batch's pixels to go without, `release_copies()` frees them.
+// 4×208×64 5–12 % and at 4×416×128 ~10 % faster; measured again with borrowing copies,
+// 2026-12-21 (seventh): 1 % slower at 4×104×32 and 4 % slower at 4×208×64 with widths 0.25,
+// 28 % faster at 4×416×128 with full widths: the rule counts pixels, not widths). The copies
+// cost memory: gradients and per-layer workspaces a second time (they borrow the networks'
+// weights, and `share_scratch` puts each thread's two networks on one scratch: peak RSS of a
+// full-width 4×832×256 coprou-official step 5.4 GiB, below PyTorch's 5.5, bench/README.md); set
+// `split_min_pixels` above the batch's pixels to go without, `release_copies()` frees them.
 #pragma once
 
 #include <algorithm>
