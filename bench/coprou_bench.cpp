@@ -46,6 +46,7 @@
 #include <array>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <iostream>
 #include <map>
@@ -414,7 +415,22 @@ int loss(int argc, char** argv) {
     objective.backward(g);
     per_run.push_back(times);
   });
-  nlohmann::ordered_json extra{{"fused", cfg.fused}};
+  // FNV-1a over the bytes of every gradient of the last run: a change meant to keep the
+  // arithmetic (a reordered loop, a fused pass) must keep this; hex, so that JSON keeps all bits
+  uint64_t h = 0xCBF29CE484222325ull;
+  auto hash = [&h](const float* p, Index n) {
+    const unsigned char* c = reinterpret_cast<const unsigned char*>(p);
+    for (Index i = 0; i < n * Index(sizeof(float)); ++i) h = (h ^ c[i]) * 0x100000001B3ull;
+  };
+  hash(d_depth.data(), d_depth.size());
+  hash(d_sigma.data(), d_sigma.size());
+  for (int k = 0; k < 2; ++k)
+    for (const Tensor4<float>* t : {&d_ref_depth[k], &d_ref_sigma[k]}) hash(t->data(), t->size());
+  for (int k = 0; k < 2; ++k)
+    for (const Tensor2<float>* t : {&d_pose[k], &d_pose_inv[k]}) hash(t->data(), t->size());
+  char hex[17];
+  std::snprintf(hex, sizeof hex, "%016llx", static_cast<unsigned long long>(h));
+  nlohmann::ordered_json extra{{"fused", cfg.fused}, {"grad_fnv1a", hex}};
   if (phases) {
     per_run.erase(per_run.begin());  // the warm-up run
     extra["phases"] = phase_table(cfg, per_run, static_cast<double>(B * H * W), median_of(ms));

@@ -341,45 +341,8 @@ class FusedPairwise {
     return nullptr;
   }
 
-#if COPROU_FUSED_BLOCKS
-  /// fast(q0, taps) on each planned block of 16 of the row, gather(q0, q0 + 16) on the others;
-  /// returns where the row's tail starts.
-  template <typename Fast, typename Gather>
-  COPROU_INLINE static Index over_blocks(const float* plane, Index W, const int32_t* X0, const int32_t* Y0,
-                                         const int32_t* plan, Fast&& fast, Gather&& gather) {
-    Index q0 = 0;
-    for (; q0 + 16 <= W; q0 += 16, plan += 3)
-      if (plan[2] == 0)
-        gather(q0, q0 + 16);
-      else
-        fast(q0, detail::block_taps(plane, W, X0 + q0, Y0 + q0, plan));
-    return q0;
-  }
-#endif
-
-  /// out[q] = the bilinear sample of `plane` in the cell (X0, Y0, WX, WY) (taps outside read 0),
-  /// 0 where X0 = −2 (invalid). Gathers at clamped indices, or permutes in a planned block.
-  COPROU_INLINE static void sample_row(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
-                                       const T* WX, const T* WY, T* out, const int32_t* plan) {
-    Index q0 = 0;
-#if COPROU_FUSED_BLOCKS
-    if constexpr (std::is_same<T, float>::value)
-      if (plan) {
-        const __m512 one = _mm512_set1_ps(1.0f);
-        auto fast = [&](Index q, const detail::Taps16& t) {
-          const __m512 wx = _mm512_loadu_ps(WX + q), wy = _mm512_loadu_ps(WY + q);
-          const __m512 ux = _mm512_sub_ps(one, wx), uy = _mm512_sub_ps(one, wy);
-          const __m512 top = _mm512_fmadd_ps(ux, t.v00, _mm512_mul_ps(wx, t.v01));
-          const __m512 bot = _mm512_fmadd_ps(ux, t.v10, _mm512_mul_ps(wx, t.v11));
-          _mm512_storeu_ps(out + q, _mm512_fmadd_ps(uy, top, _mm512_mul_ps(wy, bot)));
-        };
-        auto gather = [&](Index a, Index b) { sample_range(plane, H, W, X0, Y0, WX, WY, out, a, b); };
-        q0 = over_blocks(plane, W, X0, Y0, plan, fast, gather);
-      }
-#endif
-    (void)plan;
-    sample_range(plane, H, W, X0, Y0, WX, WY, out, q0, W);
-  }
+  /// out[q] = the bilinear sample of `plane` in the cell (X0, Y0, WX, WY) for q in [q0, q1) (taps
+  /// outside read 0), 0 where X0 = −2 (invalid); gathers at clamped indices.
   COPROU_INLINE static void sample_range(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
                                          const T* WX, const T* WY, T* out, Index q0, Index q1) {
     const int32_t Wi = static_cast<int32_t>(W), Hi = static_cast<int32_t>(H);
@@ -392,32 +355,98 @@ class FusedPairwise {
     }
   }
 
-  /// gx, gy += go · ∂(bilinear sample)/∂(x, y) within the cell, per pixel of the row.
-  COPROU_INLINE static void sample_grad_row(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
-                                            const T* WX, const T* WY, const T* go, T* gx, T* gy,
-                                            const int32_t* plan) {
+  /// out[k] = the bilinear samples of planes[k] over the row, for the n planes that share the
+  /// row's cells: a planned block's taps permuted out of loads, the other blocks and the tail
+  /// gathered (sample_range); one pass over the blocks, the cell weights loaded once.
+  template <int n>
+  COPROU_INLINE static void sample_rows(const T* const* planes, T* const* out, Index H, Index W, const int32_t* X0,
+                                        const int32_t* Y0, const T* WX, const T* WY, const int32_t* plan) {
     Index q0 = 0;
 #if COPROU_FUSED_BLOCKS
     if constexpr (std::is_same<T, float>::value)
       if (plan) {
         const __m512 one = _mm512_set1_ps(1.0f);
-        auto fast = [&](Index q, const detail::Taps16& t) {
-          const __m512 wx = _mm512_loadu_ps(WX + q), wy = _mm512_loadu_ps(WY + q), g = _mm512_loadu_ps(go + q);
+        for (; q0 + 16 <= W; q0 += 16, plan += 3) {
+          if (plan[2] == 0) {
+            for (int k = 0; k < n; ++k) sample_range(planes[k], H, W, X0, Y0, WX, WY, out[k], q0, q0 + 16);
+            continue;
+          }
+          const __m512 wx = _mm512_loadu_ps(WX + q0), wy = _mm512_loadu_ps(WY + q0);
           const __m512 ux = _mm512_sub_ps(one, wx), uy = _mm512_sub_ps(one, wy);
-          const __m512 dx =
-              _mm512_fmadd_ps(uy, _mm512_sub_ps(t.v01, t.v00), _mm512_mul_ps(wy, _mm512_sub_ps(t.v11, t.v10)));
-          const __m512 dy =
-              _mm512_fmadd_ps(ux, _mm512_sub_ps(t.v10, t.v00), _mm512_mul_ps(wx, _mm512_sub_ps(t.v11, t.v01)));
-          _mm512_storeu_ps(gx + q, _mm512_fmadd_ps(g, dx, _mm512_loadu_ps(gx + q)));
-          _mm512_storeu_ps(gy + q, _mm512_fmadd_ps(g, dy, _mm512_loadu_ps(gy + q)));
-        };
-        auto gather = [&](Index a, Index b) { sample_grad_range(plane, H, W, X0, Y0, WX, WY, go, gx, gy, a, b); };
-        q0 = over_blocks(plane, W, X0, Y0, plan, fast, gather);
+          for (int k = 0; k < n; ++k) {
+            const detail::Taps16 t = detail::block_taps(planes[k], W, X0 + q0, Y0 + q0, plan);
+            const __m512 top = _mm512_fmadd_ps(ux, t.v00, _mm512_mul_ps(wx, t.v01));
+            const __m512 bot = _mm512_fmadd_ps(ux, t.v10, _mm512_mul_ps(wx, t.v11));
+            _mm512_storeu_ps(out[k] + q0, _mm512_fmadd_ps(uy, top, _mm512_mul_ps(wy, bot)));
+          }
+        }
       }
 #endif
     (void)plan;
-    sample_grad_range(plane, H, W, X0, Y0, WX, WY, go, gx, gy, q0, W);
+    for (int k = 0; k < n; ++k) sample_range(planes[k], H, W, X0, Y0, WX, WY, out[k], q0, W);
   }
+
+  /// gix, giy = the position gradient of the row's bilinear samples of n planes (go[k]: the
+  /// gradient of plane k's sample): the first n_direct planes summed in order, then each further
+  /// plane's part formed on its own (in gx2, gy2 on gathered blocks) and added, the op-by-op
+  /// term's grouping. One pass over the blocks, as sample_rows.
+  template <int n, int n_direct>
+  COPROU_INLINE static void position_grad_rows(const T* const* planes, const T* const* go, Index H, Index W,
+                                               const int32_t* X0, const int32_t* Y0, const T* WX, const T* WY,
+                                               T* gix, T* giy, T* gx2, T* gy2, const int32_t* plan) {
+    auto range = [&](Index a, Index b) {
+      std::fill(gix + a, gix + b, T(0));
+      std::fill(giy + a, giy + b, T(0));
+      for (int k = 0; k < n_direct; ++k) sample_grad_range(planes[k], H, W, X0, Y0, WX, WY, go[k], gix, giy, a, b);
+      for (int k = n_direct; k < n; ++k) {
+        std::fill(gx2 + a, gx2 + b, T(0));
+        std::fill(gy2 + a, gy2 + b, T(0));
+        sample_grad_range(planes[k], H, W, X0, Y0, WX, WY, go[k], gx2, gy2, a, b);
+        COPROU_SIMD
+        for (Index q = a; q < b; ++q) {
+          gix[q] += gx2[q];
+          giy[q] += gy2[q];
+        }
+      }
+    };
+    Index q0 = 0;
+#if COPROU_FUSED_BLOCKS
+    if constexpr (std::is_same<T, float>::value)
+      if (plan) {
+        const __m512 one = _mm512_set1_ps(1.0f), zero = _mm512_setzero_ps();
+        for (; q0 + 16 <= W; q0 += 16, plan += 3) {
+          if (plan[2] == 0) {
+            range(q0, q0 + 16);
+            continue;
+          }
+          const __m512 wx = _mm512_loadu_ps(WX + q0), wy = _mm512_loadu_ps(WY + q0);
+          const __m512 ux = _mm512_sub_ps(one, wx), uy = _mm512_sub_ps(one, wy);
+          __m512 ax = zero, ay = zero;
+          for (int k = 0; k < n; ++k) {
+            const detail::Taps16 t = detail::block_taps(planes[k], W, X0 + q0, Y0 + q0, plan);
+            const __m512 g = _mm512_loadu_ps(go[k] + q0);
+            const __m512 dx =
+                _mm512_fmadd_ps(uy, _mm512_sub_ps(t.v01, t.v00), _mm512_mul_ps(wy, _mm512_sub_ps(t.v11, t.v10)));
+            const __m512 dy =
+                _mm512_fmadd_ps(ux, _mm512_sub_ps(t.v10, t.v00), _mm512_mul_ps(wx, _mm512_sub_ps(t.v11, t.v01)));
+            if (k < n_direct) {
+              ax = _mm512_fmadd_ps(g, dx, ax);
+              ay = _mm512_fmadd_ps(g, dy, ay);
+            } else {  // a zeroed row of its own, then added
+              ax = _mm512_add_ps(ax, _mm512_fmadd_ps(g, dx, zero));
+              ay = _mm512_add_ps(ay, _mm512_fmadd_ps(g, dy, zero));
+            }
+          }
+          _mm512_storeu_ps(gix + q0, ax);
+          _mm512_storeu_ps(giy + q0, ay);
+        }
+      }
+#endif
+    (void)plan;
+    range(q0, W);
+  }
+
+  /// gx, gy += go · ∂(bilinear sample)/∂(x, y) within the cell, for q in [q0, q1).
   COPROU_INLINE static void sample_grad_range(const T* plane, Index H, Index W, const int32_t* X0, const int32_t* Y0,
                                               const T* WX, const T* WY, const T* go, T* gx, T* gy, Index q0,
                                               Index q1) {
@@ -431,55 +460,71 @@ class FusedPairwise {
     }
   }
 
-  /// g += the bilinear scatter of go[q] at each valid pixel's cell (the transpose of sample_row).
-  /// A cell inside the image is held in registers while the next pixel stays in it or steps one
-  /// column right in the same rows, its left column then written: neighbours' shared taps are not
-  /// read back from memory right after the store (a chain of store-to-load waits). The sums into
-  /// a tap therefore group the pixels of a run; the set of terms is the same.
-  static void scatter_row(T* g, Index H, Index W, const int32_t* X0, const int32_t* Y0, const T* WX, const T* WY,
-                          const T* go) {
-    T p00 = 0, p01 = 0, p10 = 0, p11 = 0;  // the held cell's taps (cy, cx), (cy, cx+1), (cy+1, ·)
-    T* held = nullptr;                      // &g[cy·W + cx], nullptr when no cell is held
+  /// g[k] += the bilinear scatter of go[k][q] at each valid pixel's cell (the transpose of
+  /// sample_range), for the n planes that share the row's cells (the reference depth and Σ), in
+  /// one pass over the pixels. A cell inside the image is held in registers while the next pixel
+  /// stays in it or steps one column right in the same rows, its left column then written:
+  /// neighbours' shared taps are not read back from memory right after the store (a chain of
+  /// store-to-load waits). The sums into a tap therefore group the pixels of a run; the set of
+  /// terms is the same, and each plane's sums are those a pass of its own would make.
+  template <int n>
+  static void scatter_rows(T* const* g, const T* const* go, Index H, Index W, const int32_t* X0, const int32_t* Y0,
+                           const T* WX, const T* WY) {
+    T p00[n] = {}, p01[n] = {}, p10[n] = {}, p11[n] = {};  // the held cell's taps per plane
+    Index at = -1;  // the held cell's offset cy·W + cx, −1 when none is held
     int32_t cx = 0, cy = 0;
     auto flush = [&]() {
-      if (!held) return;
-      held[0] += p00;
-      held[1] += p01;
-      held[W] += p10;
-      held[W + 1] += p11;
-      held = nullptr;
+      if (at < 0) return;
+      for (int k = 0; k < n; ++k) {
+        T* t = g[k] + at;
+        t[0] += p00[k];
+        t[1] += p01[k];
+        t[W] += p10[k];
+        t[W + 1] += p11[k];
+      }
+      at = -1;
     };
     for (Index q = 0; q < W; ++q) {
       const int32_t x0 = X0[q], y0 = Y0[q];
       if (x0 == -2) continue;
-      const T wx = WX[q], wy = WY[q], v = go[q];
+      const T wx = WX[q], wy = WY[q];
       if (!(x0 >= 0 && y0 >= 0 && x0 + 1 < W && y0 + 1 < H)) {  // a tap outside: checked taps
-        detail::bilinear_scatter(g, H, W, x0, y0, wx, wy, v);
+        for (int k = 0; k < n; ++k) detail::bilinear_scatter(g[k], H, W, x0, y0, wx, wy, go[k][q]);
         continue;
       }
-      const T c00 = (T(1) - wy) * (T(1) - wx) * v, c01 = (T(1) - wy) * wx * v;
-      const T c10 = wy * (T(1) - wx) * v, c11 = wy * wx * v;
-      if (held && y0 == cy && x0 == cx) {
-        p00 += c00;
-        p01 += c01;
-        p10 += c10;
-        p11 += c11;
-      } else if (held && y0 == cy && x0 == cx + 1) {
-        held[0] += p00;
-        held[W] += p10;
-        ++held;
-        p00 = p01 + c00;
-        p10 = p11 + c10;
-        p01 = c01;
-        p11 = c11;
+      const T w00 = (T(1) - wy) * (T(1) - wx), w01 = (T(1) - wy) * wx;
+      const T w10 = wy * (T(1) - wx), w11 = wy * wx;
+      if (at >= 0 && y0 == cy && x0 == cx) {
+        for (int k = 0; k < n; ++k) {
+          const T v = go[k][q];
+          p00[k] += w00 * v;
+          p01[k] += w01 * v;
+          p10[k] += w10 * v;
+          p11[k] += w11 * v;
+        }
+      } else if (at >= 0 && y0 == cy && x0 == cx + 1) {
+        for (int k = 0; k < n; ++k) {
+          const T v = go[k][q];
+          T* t = g[k] + at;
+          t[0] += p00[k];
+          t[W] += p10[k];
+          p00[k] = p01[k] + w00 * v;
+          p10[k] = p11[k] + w10 * v;
+          p01[k] = w01 * v;
+          p11[k] = w11 * v;
+        }
+        ++at;
         cx = x0;
       } else {
         flush();
-        held = g + static_cast<Index>(y0) * W + x0;
-        p00 = c00;
-        p01 = c01;
-        p10 = c10;
-        p11 = c11;
+        at = static_cast<Index>(y0) * W + x0;
+        for (int k = 0; k < n; ++k) {
+          const T v = go[k][q];
+          p00[k] = w00 * v;
+          p01[k] = w01 * v;
+          p10[k] = w10 * v;
+          p11[k] = w11 * v;
+        }
         cx = x0;
         cy = y0;
       }
@@ -500,10 +545,14 @@ class FusedPairwise {
     const int32_t* plan = plan_row(X0, Y0, W, H);
     const T* img = &(*in.ref_img)(b, 0, 0, 0);
     T* wi = &(*m.warped_img)(b, 0, y, 0);
-    for (int c = 0; c < 3; ++c) sample_row(img + c * N, H, W, X0, Y0, WX, WY, wi + c * N, plan);
-    sample_row(&(*in.ref_depth)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, &(*m.warped_depth)(b, 0, y, 0), plan);
+    const T* const planes[5] = {img, img + N, img + 2 * N, &(*in.ref_depth)(b, 0, 0, 0),
+                                combined_ ? &(*in.ref_sigma)(b, 0, 0, 0) : nullptr};
+    T* const out[5] = {wi, wi + N, wi + 2 * N, &(*m.warped_depth)(b, 0, y, 0),
+                       combined_ ? &(*m.warped_sigma_raw)(b, 0, y, 0) : nullptr};
     if (combined_)
-      sample_row(&(*in.ref_sigma)(b, 0, 0, 0), H, W, X0, Y0, WX, WY, &(*m.warped_sigma_raw)(b, 0, y, 0), plan);
+      sample_rows<5>(planes, out, H, W, X0, Y0, WX, WY, plan);
+    else
+      sample_rows<4>(planes, out, H, W, X0, Y0, WX, WY, plan);
   }
 
   /// What forward and backward both compute on row r: the SSIM windows (h, S), the residuals
@@ -808,28 +857,24 @@ class FusedPairwise {
     const T* valid = &w.valid(b, r, 0);
     cell_row(&w.ix(b, r, 0), &w.iy(b, r, 0), valid, W, H, X0, Y0, WX, WY);
     const int32_t* plan = plan_row(X0, Y0, W, H);
-    std::fill_n(gix, W, T(0));
-    std::fill_n(giy, W, T(0));
     // images, then depth, then Σ: the op-by-op term's order of the position gradients
-    for (int c = 0; c < 3; ++c) sample_grad_row(Is + c * N, H, W, X0, Y0, WX, WY, grad_row(9 + c, r), gix, giy, plan);
+    const T* const planes[5] = {Is, Is + N, Is + 2 * N, &(*in.ref_depth)(b, 0, 0, 0),
+                                combined_ ? &(*in.ref_sigma)(b, 0, 0, 0) : nullptr};
+    const T* const gos[5] = {grad_row(9, r), grad_row(10, r), grad_row(11, r), dDw, dSraw};
     T *gx2 = row(40), *gy2 = row(41);
-    auto add_position_grad = [&](const T* plane, const T* go) {  // gix += a zeroed accumulator's sum
-      std::fill_n(gx2, W, T(0));
-      std::fill_n(gy2, W, T(0));
-      sample_grad_row(plane, H, W, X0, Y0, WX, WY, go, gx2, gy2, plan);
-      COPROU_SIMD
-      for (Index q = 0; q < W; ++q) {
-        gix[q] += gx2[q];
-        giy[q] += gy2[q];
-      }
-    };
-    add_position_grad(&(*in.ref_depth)(b, 0, 0, 0), dDw);
-    if (combined_) add_position_grad(&(*in.ref_sigma)(b, 0, 0, 0), dSraw);
+    if (combined_)
+      position_grad_rows<5, 3>(planes, gos, H, W, X0, Y0, WX, WY, gix, giy, gx2, gy2, plan);
+    else
+      position_grad_rows<4, 3>(planes, gos, H, W, X0, Y0, WX, WY, gix, giy, gx2, gy2, plan);
     // scatters into the reference depth and Σ (scalar: taps of neighbours collide)
     T* gdep = g.ref_depth ? &(*g.ref_depth)(b, 0, 0, 0) : nullptr;
     T* gsig = combined_ && g.ref_sigma ? &(*g.ref_sigma)(b, 0, 0, 0) : nullptr;
-    if (gdep) scatter_row(gdep, H, W, X0, Y0, WX, WY, dDw);
-    if (gsig) scatter_row(gsig, H, W, X0, Y0, WX, WY, dSraw);
+    T* const into[2] = {gdep ? gdep : gsig, gsig};
+    const T* const from[2] = {gdep ? dDw : dSraw, dSraw};
+    if (gdep && gsig)
+      scatter_rows<2>(into, from, H, W, X0, Y0, WX, WY);
+    else if (gdep || gsig)
+      scatter_rows<1>(into, from, H, W, X0, Y0, WX, WY);
     // the warp's backward (as warp_pixel_backward)
     T* gD = g.tgt_depth ? &(*g.tgt_depth)(b, 0, r, 0) : nullptr;
     if (gD && r + 1 < H) detail::prefetch_row(gD + W, W);  // accumulated into below: cold
