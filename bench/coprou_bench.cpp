@@ -6,9 +6,10 @@
 // posenet-train: one training step — zero the gradients, a training-mode forward of [B,6,H,W],
 // the loss ½|pose|², the backward pass through every parameter, one AdamW update.
 //   coprou-bench loss [--batch 4 --width 416 --height 128] [--preset coprou-official] [--scales 1]
-//                     [--repeats 5] [--threads 2]
+//                     [--one-pass 1|0] [--repeats 5] [--threads 2]
 // loss: one forward and one backward of the whole objective (two references, both directions,
-// smoothness; float), gradients to every depth, uncertainty and pose. With `--inputs DIR` the
+// smoothness; float), gradients to every depth, uncertainty and pose: Objective::forward_backward
+// as the trainer calls it, or with `--one-pass 0` forward, then backward. With `--inputs DIR` the
 // inputs are the .npy files of DIR (the names of a parity `inputs/` folder, as `coprou loss` reads
 // them), cast to float, so bench/objective_torch.py can time the same inputs. With `--phases 1`
 // the JSON object also has "phases": each phase's median ms (Objective::set_phase_times) and,
@@ -232,13 +233,17 @@ nlohmann::ordered_json phase_table(const LossConfig& cfg, const std::vector<Obje
   // 117, SSIM windows and index of 3 channels 165, residuals, mask, geometry, σ_eff 36, NLL and
   // sums 25). Backward reads 19 maps and writes its 4 own gradients; ~716 flops (the row state
   // again 201, its adjoint with the SSIM moments 190, the windows' adjoints 51, 5 position
-  // gradients 84, 2 scatters 16, the warp backward 170). Smoothness per frame: forward 7 maps,
+  // gradients 84, 2 scatters 16, the warp backward 170). Forward and backward in one pass
+  // (Objective::forward_backward) read the 10 maps, write the 10 and the 4 gradients and read back
+  // the 2 the scatters add into; forward's flops and backward's without the row state: ~858.
+  // Smoothness per frame: forward 7 maps,
   // ~24 flops; backward reads 4 maps and adds into one, ~15 flops. The sum: 4 terms × 4 maps,
   // each read and added into the caller's.
   const Phase table[] = {
       {"terms_forward", &ObjectivePhaseTimes::terms_forward, 4 * 20 * 4.0, 4 * 343.0},
       {"smoothness_forward", &ObjectivePhaseTimes::smoothness_forward, 3 * 7 * 4.0, 3 * 24.0},
       {"terms_backward", &ObjectivePhaseTimes::terms_backward, 4 * 23 * 4.0, 4 * 716.0},
+      {"terms_forward_backward", &ObjectivePhaseTimes::terms_forward_backward, 4 * 26 * 4.0, 4 * 858.0},
       {"gradient_sum", &ObjectivePhaseTimes::gradient_sum, 4 * 4 * 12.0, 16.0},
       {"smoothness_backward", &ObjectivePhaseTimes::smoothness_backward, 3 * 6 * 4.0, 3 * 15.0},
   };
@@ -258,6 +263,7 @@ nlohmann::ordered_json phase_table(const LossConfig& cfg, const std::vector<Obje
   for (const Phase& p : table) {
     std::vector<double> v;
     for (const ObjectivePhaseTimes& r : runs) v.push_back(r.*(p.field));
+    if (*std::max_element(v.begin(), v.end()) == 0.0) continue;  // not a phase of this way (one pass or two)
     out[p.name] = entry(median_of(v), p.bytes_per_px * pixels, p.flops_per_px * pixels);
     flops += p.flops_per_px * pixels;
   }
@@ -323,7 +329,7 @@ int machine(int argc, char** argv) {
 int loss(int argc, char** argv) {
   const auto a =
       parse(argc, argv, {"batch", "width", "height", "preset", "scales", "repeats", "threads", "inputs", "fused",
-                             "phases"});
+                             "phases", "one-pass"});
   long B = get(a, "batch", 4), W = get(a, "width", 416), H = get(a, "height", 128);
   const int threads = set_threads(get(a, "threads", 2));
   LossConfig cfg = LossConfig::preset_config(a.count("preset") ? a.at("preset") : "coprou-official");
@@ -396,6 +402,7 @@ int loss(int argc, char** argv) {
   }
   Objective<float> objective(cfg);
   const bool phases = a.count("phases") && get_switch(a, "phases");
+  const bool one_pass = !a.count("one-pass") || get_switch(a, "one-pass");
   ObjectivePhaseTimes times;
   const int repeats = static_cast<int>(get(a, "repeats", 5));
   std::vector<ObjectivePhaseTimes> per_run;
@@ -411,8 +418,12 @@ int loss(int argc, char** argv) {
       resize_zero(d_pose[k], dims_of(pose[k]));
       resize_zero(d_pose_inv[k], dims_of(pose_inv[k]));
     }
-    objective.forward(in);
-    objective.backward(g);
+    if (one_pass) {
+      objective.forward_backward(in, g);
+    } else {
+      objective.forward(in);
+      objective.backward(g);
+    }
     per_run.push_back(times);
   });
   // FNV-1a over the bytes of every gradient of the last run: a change meant to keep the
@@ -430,7 +441,7 @@ int loss(int argc, char** argv) {
     for (const Tensor2<float>* t : {&d_pose[k], &d_pose_inv[k]}) hash(t->data(), t->size());
   char hex[17];
   std::snprintf(hex, sizeof hex, "%016llx", static_cast<unsigned long long>(h));
-  nlohmann::ordered_json extra{{"fused", cfg.fused}, {"grad_fnv1a", hex}};
+  nlohmann::ordered_json extra{{"fused", cfg.fused}, {"one_pass", one_pass}, {"grad_fnv1a", hex}};
   if (phases) {
     per_run.erase(per_run.begin());  // the warm-up run
     extra["phases"] = phase_table(cfg, per_run, static_cast<double>(B * H * W), median_of(ms));
@@ -728,7 +739,7 @@ int main(int argc, char** argv) {
       "usage: coprou-bench posenet-infer [--width 832 --height 256] [--repeats 10] [--threads 2]\n"
       "       coprou-bench posenet-train [--batch 4 --width 416 --height 128] [--repeats 5] [--threads 2]\n"
       "       coprou-bench loss [--batch 4 --width 416 --height 128] [--preset coprou-official] [--scales 1]\n"
-      "                         [--fused 1|0] [--phases 0|1]\n"
+      "                         [--fused 1|0] [--one-pass 1|0] [--phases 0|1]\n"
       "                         [--inputs DIR] [--repeats 5] [--threads 2]\n"
       "       coprou-bench train-step [--batch 4 --width 104 --height 32] [--depth-width 0.25 --pose-width 0.25]\n"
       "                               [--preset coprou-paper] [--scales 3] [--fused 1|0] [--concurrent 1|0]\n"

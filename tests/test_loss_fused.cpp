@@ -1,7 +1,8 @@
 // The fused pairwise kernel (loss/fused.hpp) against the op-by-op term it replaces
 // (loss/pairwise.hpp, the oracle: gradient-checked in test_loss_ops, parity-checked against the
 // released code in test_loss_parity). Double: every value and every gradient to 1e-10 under
-// every preset and switch; float: within 1e-4 of double; thread count: identical bytes. Built twice:
+// every preset and switch; float: within 1e-4 of double; thread count: identical bytes; the one
+// pass of Objective::forward_backward against forward, then backward. Built twice:
 // test_loss_fused (generic) and test_loss_fused_native (-march=native: the AVX-512 block path).
 #include <catch2/catch.hpp>
 
@@ -29,17 +30,22 @@ struct Run {
   bool all_fused = true;
 };
 
-/// forward + backward (d_total = 1.3, to see the scale pass through) with cfg.fused as given.
+/// forward + backward (d_total = 1.3, to see the scale pass through) with cfg.fused as given;
+/// with `one_pass`, Objective::forward_backward instead.
 template <typename T>
-Run<T> run(LossConfig cfg, bool fused, const fixtures::ObjectiveData<double>& in) {
+Run<T> run(LossConfig cfg, bool fused, const fixtures::ObjectiveData<double>& in, bool one_pass = false) {
   cfg.fused = fused;
   Run<T> r;
   r.data = fixtures::cast_inputs<T>(in);
   Objective<T> objective(cfg);
-  r.values = objective.forward(r.data.inputs());
-  for (size_t i = 0; i < r.values.terms.size(); ++i) r.all_fused = r.all_fused && objective.term(i).fused();
   auto g = r.data.zero_grads(cfg.uses_sigma());
-  objective.backward(g, 1.3);
+  if (one_pass) {
+    r.values = objective.forward_backward(r.data.inputs(), g, 1.3);
+  } else {
+    r.values = objective.forward(r.data.inputs());
+    objective.backward(g, 1.3);
+  }
+  for (size_t i = 0; i < r.values.terms.size(); ++i) r.all_fused = r.all_fused && objective.term(i).fused();
   return r;
 }
 
@@ -142,16 +148,63 @@ TEST_CASE("fused pairwise kernel == op-by-op terms in double, every preset and s
   }
 }
 
+TEST_CASE("forward_backward == forward then backward in double, every preset and switch", "[objective][fused]") {
+  // One pass forms the gradients before the masked means' 1/count is known and scales them
+  // after: the same values, gradients that differ by rounding only.
+  for (const Index W : {Index(11), Index(24)}) {
+    const auto d = fixtures::random_inputs(51, 2, 16, W);
+    for (const Case& c : cases()) {
+      const LossConfig cfg = config_of(c);
+      INFO(c.label << ", width " << W);
+      const Run<double> two = run<double>(cfg, true, d);
+      const Run<double> one = run<double>(cfg, true, d, true);
+      CHECK(one.all_fused);
+      compare(one, two, 1e-15, 1e-13, cfg.uses_sigma());
+      const Run<double> op = run<double>(cfg, false, d, true);  // fused off: forward, then backward
+      CHECK_FALSE(op.all_fused);
+      compare(op, two, 1e-12, 1e-10, cfg.uses_sigma());
+    }
+  }
+}
+
+TEST_CASE("forward_backward where one masked mean is taken and the other not", "[objective][fused]") {
+  // The count rule compares C·count (photometric, C = 3) and count (geometry) with one
+  // threshold: between the two, only the photometric mean is taken, and one pass cannot scale
+  // both parts by one 1/count; it runs backward again. Checked against forward, backward.
+  const auto d = fixtures::random_inputs(52, 1, 12, 16);
+  LossConfig cfg = LossConfig::preset_config("coprou-official");
+  cfg.masked_mean.rule = MaskedMeanRule::plain;
+  const Run<double> plain = run<double>(cfg, true, d);
+  const double count = plain.values.terms[0].stats.photo_mean.mask_count;
+  REQUIRE(count > 2);
+  cfg.masked_mean.rule = MaskedMeanRule::count;
+  cfg.masked_mean.count_threshold = 2 * count;
+  const Run<double> two = run<double>(cfg, true, d);
+  const Run<double> one = run<double>(cfg, true, d, true);
+  CHECK(two.values.terms[0].stats.photo_mean.taken);
+  CHECK_FALSE(two.values.terms[0].stats.geo_mean.taken);
+  CHECK(one.all_fused);
+  compare(one, two, 1e-15, 1e-13, true);
+  cfg.masked_mean.count_threshold = 4 * count;  // neither taken: only the smoothness has a gradient
+  const Run<double> two_none = run<double>(cfg, true, d);
+  const Run<double> one_none = run<double>(cfg, true, d, true);
+  CHECK_FALSE(two_none.values.terms[0].stats.photo_mean.taken);
+  compare(one_none, two_none, 1e-15, 1e-13, true);
+  CHECK(rel_diff(one.data.d_tgt_depth, one_none.data.d_tgt_depth) > 1e-3);  // the photometric part is there
+}
+
 TEST_CASE("fused kernel in float: within 1e-4 of double", "[objective][fused]") {
   const auto d = fixtures::random_inputs(45, 2, 16, 24);
   for (const char* preset : {"coprou-official", "sc-depth"}) {
     LossConfig cfg = LossConfig::preset_config(preset);
     cfg.masked_mean.rule = MaskedMeanRule::plain;
-    INFO(preset);
     const Run<double> ref = run<double>(cfg, false, d);
-    const Run<float> got = run<float>(cfg, true, d);
-    CHECK(got.all_fused);
-    compare(got, ref, 1e-4, 1e-4, cfg.uses_sigma());
+    for (const bool one_pass : {false, true}) {
+      INFO(preset << (one_pass ? ", forward_backward" : ""));
+      const Run<float> got = run<float>(cfg, true, d, one_pass);
+      CHECK(got.all_fused);
+      compare(got, ref, 1e-4, 1e-4, cfg.uses_sigma());
+    }
   }
 }
 
@@ -168,11 +221,13 @@ TEST_CASE("fused kernel in float on smooth warps (the AVX-512 blocks where built
       LossConfig cfg = LossConfig::preset_config(preset);
       cfg.masked_mean.rule = MaskedMeanRule::plain;
       cfg.set("sampling", sampling);
-      INFO(preset << ", " << sampling << " sampling");
       const Run<float> ref = run<float>(cfg, false, d);
-      const Run<float> got = run<float>(cfg, true, d);
-      CHECK(got.all_fused);
-      compare(got, ref, 1e-5, 1e-4, cfg.uses_sigma());
+      for (const bool one_pass : {false, true}) {
+        INFO(preset << ", " << sampling << " sampling" << (one_pass ? ", forward_backward" : ""));
+        const Run<float> got = run<float>(cfg, true, d, one_pass);
+        CHECK(got.all_fused);
+        compare(got, ref, 1e-5, 1e-4, cfg.uses_sigma());
+      }
     }
 }
 
@@ -230,13 +285,13 @@ TEST_CASE("AVX-512 blocks: the plan's rule, and permuted taps equal to the plane
 #endif
 
 #ifdef _OPENMP
-TEST_CASE("fused kernel: the same bytes with 1 and 2 threads", "[objective][fused][threads]") {
+TEST_CASE("fused kernel: the same bytes with 1 and 2 threads, in two passes and in one", "[objective][fused][threads]") {
   const auto d = fixtures::random_inputs(46, 2, 20, 28);
   const LossConfig cfg = LossConfig::preset_config("coprou-official");
-  auto bytes = [&](int threads) {
+  auto bytes = [&](int threads, bool one_pass) {
     const int saved = omp_get_max_threads();
     omp_set_num_threads(threads);
-    Run<float> r = run<float>(cfg, true, d);
+    Run<float> r = run<float>(cfg, true, d, one_pass);
     omp_set_num_threads(saved);
     std::vector<float> all;
     auto put = [&](const Tensor4<float>& t) { all.insert(all.end(), t.data(), t.data() + t.size()); };
@@ -250,9 +305,12 @@ TEST_CASE("fused kernel: the same bytes with 1 and 2 threads", "[objective][fuse
     all.push_back(static_cast<float>(r.values.total));
     return all;
   };
-  const auto one = bytes(1), two = bytes(2);
-  REQUIRE(one.size() == two.size());
-  CHECK(std::memcmp(one.data(), two.data(), one.size() * sizeof(float)) == 0);
+  for (const bool one_pass : {false, true}) {
+    INFO((one_pass ? "forward_backward" : "forward, backward"));
+    const auto one = bytes(1, one_pass), two = bytes(2, one_pass);
+    REQUIRE(one.size() == two.size());
+    CHECK(std::memcmp(one.data(), two.data(), one.size() * sizeof(float)) == 0);
+  }
 }
 #endif
 
@@ -269,6 +327,12 @@ TEST_CASE("a user term keeps the op-by-op path (it reads the term's maps)", "[ob
   CHECK_FALSE(objective.term(0).fused());
   REQUIRE(v.custom.size() == 1);
   CHECK(v.custom[0].value == 4.0);  // every pair saw its σ_eff map
+  auto data = fixtures::cast_inputs<double>(d);
+  auto g = data.zero_grads(true);
+  const LossValues w = objective.forward_backward(d.inputs(), g);  // forward, then backward
+  CHECK_FALSE(objective.term(0).fused());
+  REQUIRE(w.custom.size() == 1);
+  CHECK(w.custom[0].value == 4.0);
 }
 
 #ifdef COPROU_FP_CONTRACT_OFF

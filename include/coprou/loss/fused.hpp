@@ -153,31 +153,36 @@ template <typename T>
 class FusedPairwise {
  public:
   PairwiseStats forward(const LossConfig& cfg, const PairwiseInputs<T>& in, const FusedMaps<T>& m) {
-    const Tensor4<T>& I_T = *in.tgt_img;
-    const Index B = I_T.dimension(0), C = I_T.dimension(1), H = I_T.dimension(2), W = I_T.dimension(3);
-    check(C == 3, "fused loss: images must have 3 channels, got ", C);
-    check_shape<T, 4>(*in.ref_img, {B, C, H, W}, "ref_img");
-    check_shape<T, 4>(*in.tgt_depth, {B, 1, H, W}, "depth");
-    check_shape<T, 4>(*in.ref_depth, {B, 1, H, W}, "ref_depth");
-    check_shape<T, 2>(*in.pose, {B, 6}, "pose");
-    check_shape<T, 3>(*in.intrinsics, {B, 3, 3}, "intrinsics");
-    check(H >= 2 && W >= 2, "warp: images must be at least 2x2, got ", H, "x", W);
-    setup(cfg, in, m, B, H, W);
-    rows_ = thread_buffer<T, ThreadBufferSlot::fused_loss>(kRows * W);
-    double photo_sum = 0, geo_sum = 0, mask_count = 0, valid_count = 0;
-    for (Index b = 0; b < B; ++b) {
-      set_camera(m, b);
-      for (Index y = 0; y <= H; ++y) {
-        if (y < H) warp_row(in, m, b, y);
-        if (y >= 1) forward_row(in, m, b, y - 1, photo_sum, geo_sum, mask_count, valid_count);
-      }
+    return pass(cfg, in, m, nullptr);
+  }
+
+  /// forward, and the gradients of d_photo·photometric + d_geo·geometry in the same pass over
+  /// the rows: each row's state (SSIM windows, residuals, mask, σ_eff) is computed once, for its
+  /// sums and for its gradients. The masked means' 1/count is known only after the last row, so
+  /// the gradients are formed with d_photo/C and d_geo in place of d_photo/(C·count) and
+  /// d_geo/count, and `scale` is set to what they must be multiplied by to be backward's:
+  /// 1/count, or 0 where neither mean that has a weight is taken. `g` must be zero on entry.
+  /// Where one mean is taken and the other not (the `count` rule), g is zeroed again and
+  /// backward runs: scale 1.
+  PairwiseStats forward_backward(const LossConfig& cfg, const PairwiseInputs<T>& in, const FusedMaps<T>& m,
+                                 double d_photo, double d_geo, const PairwiseGrads<T>& g, double& scale) {
+    scale = 0;
+    if (d_photo == 0.0 && d_geo == 0.0) return forward(cfg, in, m);
+    sp_ = static_cast<T>(d_photo / 3.0);  // C = 3 (checked in pass)
+    sg_ = static_cast<T>(d_geo);
+    const PairwiseStats s = pass(cfg, in, m, &g);
+    const bool want_p = d_photo != 0.0 && s.photo_mean.taken, want_g = d_geo != 0.0 && s.geo_mean.taken;
+    const bool miss_p = d_photo != 0.0 && !s.photo_mean.taken, miss_g = d_geo != 0.0 && !s.geo_mean.taken;
+    if (!want_p && !want_g) return s;  // nothing taken: the gradients are 0
+    if (!miss_p && !miss_g) {
+      scale = 1.0 / s.photo_mean.mask_count;  // taken: count > 0
+      return s;
     }
-    PairwiseStats s;
-    s.photo_mean = masked_mean_of(photo_sum, mask_count, C, B * H * W, cfg.masked_mean);
-    s.geo_mean = masked_mean_of(geo_sum, mask_count, 1, B * H * W, cfg.masked_mean);
-    s.photometric = s.photo_mean.value;
-    s.geometry = s.geo_mean.value;
-    s.valid_inbounds = valid_count;
+    for (Tensor4<T>* t : {g.tgt_depth, g.ref_depth, g.tgt_sigma, g.ref_sigma})
+      if (t) t->setZero();
+    if (g.pose) g.pose->setZero();
+    backward(cfg, in, m, s, d_photo, d_geo, g);
+    scale = 1.0;
     return s;
   }
 
@@ -193,16 +198,11 @@ class FusedPairwise {
     combined_ = cfg.uncertainty == UncertaintyMode::combined;
     sp_ = sp;
     sg_ = sg;
-    if (g.pose) row_partials_.assign(static_cast<size_t>(B * H * 6), 0.0);
-    // per-thread scratch: the row adjoints of 3 moments × 3 channels, the gradients of the
-    // sampled values (3 image channels, depth, Σ) and of the computed depth, kRing rows of each
-    // (a ring: rows r − 1 … r + 2 are live while row r is taken back); then the rows
-    grad_ = thread_buffer<T, ThreadBufferSlot::fused_loss>(kGradPlanes * kRing * W + kRows * W);
-    rows_ = grad_ + kGradPlanes * kRing * W;
+    start_backward(B, H, W, g);
     for (Index b = 0; b < B; ++b) {
       set_camera(m, b);
       for (Index y = 0; y <= H + 1; ++y) {
-        if (y < H) backward_row(in, m, b, y, g);
+        if (y < H) backward_row(in, m, b, y, g, row_state(in, m, b, y));
         if (y >= 2) sample_backward_row(in, m, b, y - 2, g);
       }
     }
@@ -221,6 +221,57 @@ class FusedPairwise {
   struct Camera {
     T K[9], Ki[9], R[9], t[3], dR[3][9];
   };
+
+  /// The forward's row passes; with g, each row's backward right after its forward (sp_, sg_
+  /// set by the caller) and the bilinear and warp backward two rows later, as in backward.
+  PairwiseStats pass(const LossConfig& cfg, const PairwiseInputs<T>& in, const FusedMaps<T>& m,
+                     const PairwiseGrads<T>* g) {
+    const Tensor4<T>& I_T = *in.tgt_img;
+    const Index B = I_T.dimension(0), C = I_T.dimension(1), H = I_T.dimension(2), W = I_T.dimension(3);
+    check(C == 3, "fused loss: images must have 3 channels, got ", C);
+    check_shape<T, 4>(*in.ref_img, {B, C, H, W}, "ref_img");
+    check_shape<T, 4>(*in.tgt_depth, {B, 1, H, W}, "depth");
+    check_shape<T, 4>(*in.ref_depth, {B, 1, H, W}, "ref_depth");
+    check_shape<T, 2>(*in.pose, {B, 6}, "pose");
+    check_shape<T, 3>(*in.intrinsics, {B, 3, 3}, "intrinsics");
+    check(H >= 2 && W >= 2, "warp: images must be at least 2x2, got ", H, "x", W);
+    setup(cfg, in, m, B, H, W);
+    if (g) {
+      start_backward(B, H, W, *g);
+    } else {
+      rows_ = thread_buffer<T, ThreadBufferSlot::fused_loss>(kRows * W);
+    }
+    double photo_sum = 0, geo_sum = 0, mask_count = 0, valid_count = 0;
+    for (Index b = 0; b < B; ++b) {
+      set_camera(m, b);
+      for (Index y = 0; y <= H + (g ? 2 : 0); ++y) {
+        if (y < H) warp_row(in, m, b, y);
+        if (y >= 1 && y <= H) {
+          const RowState st = forward_row(in, m, b, y - 1, photo_sum, geo_sum, mask_count, valid_count);
+          if (g) backward_row(in, m, b, y - 1, *g, st);
+        }
+        if (g && y >= 3) sample_backward_row(in, m, b, y - 3, *g);
+      }
+    }
+    if (g && g->pose) detail::add_row_partials(row_partials_, B, H, *g->pose);
+    PairwiseStats s;
+    s.photo_mean = masked_mean_of(photo_sum, mask_count, C, B * H * W, cfg.masked_mean);
+    s.geo_mean = masked_mean_of(geo_sum, mask_count, 1, B * H * W, cfg.masked_mean);
+    s.photometric = s.photo_mean.value;
+    s.geometry = s.geo_mean.value;
+    s.valid_inbounds = valid_count;
+    return s;
+  }
+
+  /// The backward's per-thread scratch: the row adjoints of 3 moments × 3 channels, the
+  /// gradients of the sampled values (3 image channels, depth, Σ) and of the computed depth,
+  /// kRing rows of each (a ring: rows r − 1 … r + 2 are live while row r is taken back); then the
+  /// rows. And the pose partials, zeroed.
+  void start_backward(Index B, Index H, Index W, const PairwiseGrads<T>& g) {
+    if (g.pose) row_partials_.assign(static_cast<size_t>(B * H * 6), 0.0);
+    grad_ = thread_buffer<T, ThreadBufferSlot::fused_loss>(kGradPlanes * kRing * W + kRows * W);
+    rows_ = grad_ + kGradPlanes * kRing * W;
+  }
 
   void setup(const LossConfig& cfg, const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index B, Index H, Index W) {
     cfg_ = &cfg;
@@ -652,8 +703,9 @@ class FusedPairwise {
     return st;
   }
 
-  void forward_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r, double& photo_sum,
-                   double& geo_sum, double& mask_count, double& valid_count) {
+  /// Row r's state (row_state) and its masked sums added to the totals; the state returned.
+  RowState forward_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r, double& photo_sum,
+                       double& geo_sum, double& mask_count, double& valid_count) {
     const LossConfig& cfg = *cfg_;
     const RowState st = row_state(in, m, b, r);
     const Index W = cur_W_;
@@ -700,20 +752,23 @@ class FusedPairwise {
     geo_sum += gs.total();
     mask_count += mc.total();
     valid_count += vc.total();
+    return st;
   }
 
-  /// Row r of image b: every pixel's gradient back to the window moments (then their row
-  /// adjoint into the t planes), the sampled values, Z and Σ_t, in the op-by-op term's order.
-  void backward_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r, const PairwiseGrads<T>& g) {
+  /// Row r of image b from its state `st` (row_state, its rows still in the scratch): every
+  /// pixel's gradient back to the window moments (then their row adjoint into the t planes), the
+  /// sampled values, Z and Σ_t, in the op-by-op term's order.
+  void backward_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r, const PairwiseGrads<T>& g,
+                    const RowState& st) {
     if (cfg_->with_ssim)
-      backward_row<true>(in, m, b, r, g);
+      backward_row<true>(in, m, b, r, g, st);
     else
-      backward_row<false>(in, m, b, r, g);
+      backward_row<false>(in, m, b, r, g, st);
   }
   template <bool with_ssim>
-  void backward_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r, const PairwiseGrads<T>& g) {
+  void backward_row(const PairwiseInputs<T>& in, const FusedMaps<T>& m, Index b, Index r, const PairwiseGrads<T>& g,
+                    const RowState& st) {
     const LossConfig& cfg = *cfg_;
-    const RowState st = row_state(in, m, b, r);
     const Index H = cur_H_, W = cur_W_, N = H * W, o = r * W;
     const T C1 = static_cast<T>(cfg.ssim.C1), C2 = static_cast<T>(cfg.ssim.C2), ninth = T(1) / T(9);
     const T alpha = static_cast<T>(cfg.alpha);

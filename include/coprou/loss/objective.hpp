@@ -61,6 +61,7 @@ struct ObjectivePhaseTimes {
   double terms_forward = 0;        ///< the pairwise terms' forward (one term per thread)
   double smoothness_forward = 0;   ///< the smoothness of every frame
   double terms_backward = 0;       ///< the terms' backward into their own zeroed gradients
+  double terms_forward_backward = 0;  ///< forward_backward: the terms' forward and backward at once
   double gradient_sum = 0;         ///< those gradients added to the caller's, term by term
   double smoothness_backward = 0;  ///< the smoothness backward
 };
@@ -128,12 +129,7 @@ class Objective {
       return v;
     }
     build_coarser_level(in);
-    const LossValues c = coarser_->forward(coarser_data_.inputs);
-    const double S = cfg_.scales, wf = 1.0 / S, wc = (S - 1.0) / S;  // c is already a mean over S−1 levels
-    v.photometric = wf * v.photometric + wc * c.photometric;
-    v.geometry = wf * v.geometry + wc * c.geometry;
-    v.smoothness = wf * v.smoothness + wc * c.smoothness;
-    v.total = wf * v.total + wc * c.total;
+    mean_over_levels(v, coarser_->forward(coarser_data_.inputs));
     forward_custom(v);
     return v;
   }
@@ -151,7 +147,54 @@ class Objective {
       for (size_t i = 0; i < terms_.size(); ++i) c.term->backward(view(i), d_total * c.weight, pair_grads(g, i));
     backward_level(g, d_total / S);
     if (cfg_.scales == 1) return;
-    // The coarser level's gradients w.r.t. its (downsampled) maps, then back through the 2×2 means.
+    const ObjectiveGrads<T> cg = coarser_grads(g);
+    coarser_->backward(cg, d_total * (S - 1.0) / S);
+    coarser_to_finer(cg, g);
+  }
+
+  /// forward(in), then backward(g, d_total): the same values, and the same gradients up to float
+  /// rounding (the masked means' 1/count is applied after the sums, not before). The fused
+  /// terms (loss/fused.hpp) run their forward and backward in one pass over the rows, each row's
+  /// state computed once; with user terms (add_term) or `fused` off it is forward, then backward.
+  /// What the trainer's step (train::TrainStep::run) calls.
+  LossValues forward_backward(const ObjectiveInputs<T>& in, const ObjectiveGrads<T>& g, double d_total = 1.0) {
+    if (!custom_.empty() || !cfg_.fused) {
+      LossValues v = forward(in);
+      backward(g, d_total);
+      return v;
+    }
+    const double S = cfg_.scales;
+    LossValues v = forward_level(in, &g, d_total / S);
+    if (cfg_.scales == 1) return v;
+    build_coarser_level(in);
+    const ObjectiveGrads<T> cg = coarser_grads(g);
+    const LossValues c = coarser_->forward_backward(coarser_data_.inputs, cg, d_total * (S - 1.0) / S);
+    coarser_to_finer(cg, g);
+    mean_over_levels(v, c);
+    return v;
+  }
+
+ private:
+  /// The next coarser level: its downsampled inputs and its gradients (owned, reused).
+  struct CoarserLevel {
+    Tensor4<T> tgt_img, tgt_depth, tgt_sigma, d_tgt_depth, d_tgt_sigma;
+    Tensor3<T> K;
+    std::vector<Tensor4<T>> ref_img, ref_depth, ref_sigma, d_ref_depth, d_ref_sigma;
+    ObjectiveInputs<T> inputs;
+  };
+
+  /// v (this level's values) becomes the mean over all levels; c is already the mean over the
+  /// S − 1 coarser ones.
+  void mean_over_levels(LossValues& v, const LossValues& c) const {
+    const double S = cfg_.scales, wf = 1.0 / S, wc = (S - 1.0) / S;
+    v.photometric = wf * v.photometric + wc * c.photometric;
+    v.geometry = wf * v.geometry + wc * c.geometry;
+    v.smoothness = wf * v.smoothness + wc * c.smoothness;
+    v.total = wf * v.total + wc * c.total;
+  }
+
+  /// The coarser level's gradients (zeroed, owned) for the maps of g that are wanted.
+  ObjectiveGrads<T> coarser_grads(const ObjectiveGrads<T>& g) {
     CoarserLevel& c = coarser_data_;
     ObjectiveGrads<T> cg;
     auto zero_like = [](Tensor4<T>& d, const Tensor4<T>& like) { resize_zero(d, dims_of(like)); };
@@ -170,23 +213,19 @@ class Objective {
       cg.poses.push_back(at(g.poses, k));  // poses are shared by every level
       cg.poses_inv.push_back(at(g.poses_inv, k));
     }
-    coarser_->backward(cg, d_total * (S - 1.0) / S);
+    return cg;
+  }
+
+  /// The coarser level's gradients w.r.t. its (downsampled) maps, back through the 2×2 means.
+  void coarser_to_finer(const ObjectiveGrads<T>& cg, const ObjectiveGrads<T>& g) {
+    const CoarserLevel& c = coarser_data_;
     if (cg.tgt_depth) area_downsample2_backward(c.d_tgt_depth, *g.tgt_depth);
     if (cg.tgt_sigma) area_downsample2_backward(c.d_tgt_sigma, *g.tgt_sigma);
-    for (size_t k = 0; k < K; ++k) {
+    for (size_t k = 0; k < cg.ref_depths.size(); ++k) {
       if (cg.ref_depths[k]) area_downsample2_backward(c.d_ref_depth[k], *g.ref_depths[k]);
       if (cg.ref_sigmas[k]) area_downsample2_backward(c.d_ref_sigma[k], *g.ref_sigmas[k]);
     }
   }
-
- private:
-  /// The next coarser level: its downsampled inputs and its gradients (owned, reused).
-  struct CoarserLevel {
-    Tensor4<T> tgt_img, tgt_depth, tgt_sigma, d_tgt_depth, d_tgt_sigma;
-    Tensor3<T> K;
-    std::vector<Tensor4<T>> ref_img, ref_depth, ref_sigma, d_ref_depth, d_ref_sigma;
-    ObjectiveInputs<T> inputs;
-  };
 
   void build_coarser_level(const ObjectiveInputs<T>& in) {
     if (!coarser_) {
@@ -225,7 +264,9 @@ class Objective {
     }
   }
 
-  LossValues forward_level(const ObjectiveInputs<T>& in) {
+  /// This level's forward; with g, also its backward(g, d_level) (forward_backward: each fused
+  /// term's forward and backward in one pass).
+  LossValues forward_level(const ObjectiveInputs<T>& in, const ObjectiveGrads<T>* g = nullptr, double d_level = 0) {
     validate(in);
     in_ = in;
     const size_t K = in.ref_imgs.size();
@@ -251,9 +292,23 @@ class Objective {
     std::vector<PairwiseStats> stats(2 * K);
     const bool fused = custom_.empty();  // user terms read the op-by-op term's maps
     Stopwatch clock(times_);
-    parallel_for(static_cast<int64_t>(2 * K),
-                 [&](int64_t i) { stats[size_t(i)] = terms_[size_t(i)].forward(cfg_, term_inputs_[size_t(i)], fused); });
-    clock.lap(&ObjectivePhaseTimes::terms_forward);
+    if (g) {
+      const std::vector<PairwiseGrads<T>> dest = destinations(*g);
+      std::vector<double> scale(2 * K, 1.0);
+      parallel_for(static_cast<int64_t>(2 * K), [&](int64_t i) {
+        const size_t j = size_t(i);
+        stats[j] = terms_[j].forward_backward(cfg_, term_inputs_[j], d_level * cfg_.w_photo, d_level * cfg_.w_geo,
+                                              own_grads(j, dest[j]), fused, scale[j]);
+      });
+      clock.lap(&ObjectivePhaseTimes::terms_forward_backward);
+      add_term_grads(dest, scale);
+      clock.lap(&ObjectivePhaseTimes::gradient_sum);
+    } else {
+      parallel_for(static_cast<int64_t>(2 * K), [&](int64_t i) {
+        stats[size_t(i)] = terms_[size_t(i)].forward(cfg_, term_inputs_[size_t(i)], fused);
+      });
+      clock.lap(&ObjectivePhaseTimes::terms_forward);
+    }
     for (size_t i = 0; i < 2 * K; ++i) {
       TermReport t;
       t.ref = static_cast<int>(i / 2);
@@ -270,60 +325,87 @@ class Objective {
     clock.lap(&ObjectivePhaseTimes::smoothness_forward);
     for (double s : v.smoothness_terms) v.smoothness += s;
     v.total = cfg_.w_photo * v.photometric + cfg_.w_smooth * v.smoothness + cfg_.w_geo * v.geometry;
+    if (g) smoothness_backward_all(*g, d_level);
     return v;
   }
 
   void backward_level(const ObjectiveGrads<T>& g, double d_total) {
     const size_t K = in_.ref_imgs.size();
     check(!terms_.empty() || K == 0, "Objective::backward called before forward");
-    // Each term into gradients of its own (one term per thread), then added to g term by term in
-    // a fixed order: the same sums whatever the thread count.
-    std::vector<PairwiseGrads<T>> dest(2 * K);
-    term_grads_.resize(2 * K);
-    for (size_t i = 0; i < 2 * K; ++i) {
+    const std::vector<PairwiseGrads<T>> dest = destinations(g);
+    Stopwatch clock(times_);
+    parallel_for(static_cast<int64_t>(2 * K), [&](int64_t i) {
+      const size_t j = size_t(i);
+      terms_[j].backward(cfg_, term_inputs_[j], d_total * cfg_.w_photo, d_total * cfg_.w_geo, own_grads(j, dest[j]));
+    });
+    clock.lap(&ObjectivePhaseTimes::terms_backward);
+    add_term_grads(dest, std::vector<double>(2 * K, 1.0));
+    clock.lap(&ObjectivePhaseTimes::gradient_sum);
+    smoothness_backward_all(g, d_total);
+  }
+
+  /// Where each term's gradients go in g (the Σ maps only where the preset has Σ). Each term
+  /// first writes gradients of its own (one term per thread), then add_term_grads adds them to g
+  /// term by term in a fixed order: the same sums whatever the thread count.
+  std::vector<PairwiseGrads<T>> destinations(const ObjectiveGrads<T>& g) {
+    const size_t n = terms_.size();
+    std::vector<PairwiseGrads<T>> dest(n);
+    term_grads_.resize(n);
+    for (size_t i = 0; i < n; ++i) {
       dest[i] = pair_grads(g, i);
       if (!cfg_.uses_sigma()) dest[i].tgt_sigma = dest[i].ref_sigma = nullptr;
     }
-    Stopwatch clock(times_);
-    parallel_for(static_cast<int64_t>(2 * K), [&](int64_t i) {
-      TermGrads& own = term_grads_[size_t(i)];
-      const PairwiseGrads<T>& to = dest[size_t(i)];
-      PairwiseGrads<T> pg;
-      auto bind4 = [](Tensor4<T>* target, Tensor4<T>& mine) -> Tensor4<T>* {
-        if (!target) return nullptr;
-        resize_zero(mine, dims_of(*target));
-        return &mine;
-      };
-      pg.tgt_depth = bind4(to.tgt_depth, own.tgt_depth);
-      pg.ref_depth = bind4(to.ref_depth, own.ref_depth);
-      pg.tgt_sigma = bind4(to.tgt_sigma, own.tgt_sigma);
-      pg.ref_sigma = bind4(to.ref_sigma, own.ref_sigma);
-      if (to.pose) {
-        resize_zero(own.pose, dims_of(*to.pose));
-        pg.pose = &own.pose;
-      }
-      terms_[size_t(i)].backward(cfg_, term_inputs_[size_t(i)], d_total * cfg_.w_photo, d_total * cfg_.w_geo, pg);
-    });
-    clock.lap(&ObjectivePhaseTimes::terms_backward);
-    auto add = [](const Tensor4<T>& from, Tensor4<T>* to) {
-      if (!to) return;
-      const T* a = from.data();
-      T* b = to->data();
-      parallel_range(to->size(), [&](int64_t lo, int64_t hi) {
-        for (int64_t j = lo; j < hi; ++j) b[j] += a[j];
-      });
+    return dest;
+  }
+
+  /// Term i's own gradients, zeroed, for the maps `to` wants.
+  PairwiseGrads<T> own_grads(size_t i, const PairwiseGrads<T>& to) {
+    TermGrads& own = term_grads_[i];
+    PairwiseGrads<T> pg;
+    auto bind4 = [](Tensor4<T>* target, Tensor4<T>& mine) -> Tensor4<T>* {
+      if (!target) return nullptr;
+      resize_zero(mine, dims_of(*target));
+      return &mine;
     };
-    for (size_t i = 0; i < 2 * K; ++i) {
+    pg.tgt_depth = bind4(to.tgt_depth, own.tgt_depth);
+    pg.ref_depth = bind4(to.ref_depth, own.ref_depth);
+    pg.tgt_sigma = bind4(to.tgt_sigma, own.tgt_sigma);
+    pg.ref_sigma = bind4(to.ref_sigma, own.ref_sigma);
+    if (to.pose) {
+      resize_zero(own.pose, dims_of(*to.pose));
+      pg.pose = &own.pose;
+    }
+    return pg;
+  }
+
+  /// dest[i] += scale[i] · term i's own gradients, for i in order (nothing where the scale is 0:
+  /// a term whose means were not taken has no gradient, even where its own maps hold a NaN).
+  void add_term_grads(const std::vector<PairwiseGrads<T>>& dest, const std::vector<double>& scale) {
+    for (size_t i = 0; i < dest.size(); ++i) {
+      if (scale[i] == 0.0) continue;
       const TermGrads& own = term_grads_[i];
+      const T s = static_cast<T>(scale[i]);
+      auto add = [s](const Tensor4<T>& from, Tensor4<T>* to) {
+        if (!to) return;
+        const T* a = from.data();
+        T* b = to->data();
+        parallel_range(to->size(), [&](int64_t lo, int64_t hi) {
+          for (int64_t j = lo; j < hi; ++j) b[j] += s * a[j];
+        });
+      };
       add(own.tgt_depth, dest[i].tgt_depth);
       add(own.ref_depth, dest[i].ref_depth);
       add(own.tgt_sigma, dest[i].tgt_sigma);
       add(own.ref_sigma, dest[i].ref_sigma);
       if (dest[i].pose)
-        for (Index j = 0; j < own.pose.size(); ++j) dest[i].pose->data()[j] += own.pose.data()[j];
+        for (Index j = 0; j < own.pose.size(); ++j) dest[i].pose->data()[j] += s * own.pose.data()[j];
     }
-    clock.lap(&ObjectivePhaseTimes::gradient_sum);
-    const double ds = d_total * cfg_.w_smooth;
+  }
+
+  void smoothness_backward_all(const ObjectiveGrads<T>& g, double d_level) {
+    Stopwatch clock(times_);
+    const double ds = d_level * cfg_.w_smooth;
+    const size_t K = in_.ref_imgs.size();
     if (g.tgt_depth) smoothness_backward(*in_.tgt_depth, smooth_[0], ds, *g.tgt_depth, cfg_.smooth_eps);
     for (size_t k = 0; k < K; ++k)
       if (Tensor4<T>* d = at(g.ref_depths, k))

@@ -108,6 +108,24 @@ class PairwiseTerm {
     return s;
   }
 
+  /// forward and backward(d_photo, d_geo) in one call, into `g` (zero on entry): `scale` times
+  /// what g then holds is what backward adds. The fused kernel does both in one pass
+  /// (FusedPairwise::forward_backward); the op-by-op path runs forward, then backward (scale 1).
+  PairwiseStats forward_backward(const LossConfig& cfg, const PairwiseInputs<T>& in, double d_photo, double d_geo,
+                                 const PairwiseGrads<T>& g, bool allow_fused, double& scale) {
+    fused_ = allow_fused && cfg.fused && !frozen_;
+    if (!fused_) {
+      forward(cfg, in, false);
+      backward(cfg, in, d_photo, d_geo, g);
+      scale = 1.0;
+      return stats_;
+    }
+    last_cfg_ = &cfg;
+    last_in_ = in;
+    stats_ = fused_kernel_.forward_backward(cfg, in, fused_maps(), d_photo, d_geo, g, scale);
+    return stats_;
+  }
+
   /// Accumulates the gradients of d_photo·photometric + d_geo·geometry into `g`.
   void backward(const LossConfig& cfg, const PairwiseInputs<T>& in, double d_photo, double d_geo,
                 const PairwiseGrads<T>& g) {

@@ -123,17 +123,30 @@ class TrainStep {
   }
 
   /// Steps 1–5: forward, the objective, backward into the model's parameter gradients. The same
-  /// as `forward`, `objective_backward` and `networks_backward` in turn; between the last two a
-  /// caller may read or change the gradients of the networks' outputs (`depth_grad`, `pose_grad`).
+  /// as `forward`, `objective_backward` and `networks_backward` in turn, except that here the
+  /// objective's forward and backward are one call (Objective::forward_backward: one pass over
+  /// the rows for each fused term), whose gradients equal backward's up to float rounding.
+  /// Between `objective_backward` and `networks_backward` a caller may read or change the
+  /// gradients of the networks' outputs (`depth_grad`, `pose_grad`).
   LossValues run(Model& model, const StepInputs<T>& in) {
-    const LossValues v = forward(model, in);
-    objective_backward();
+    networks_forward(model, in);
+    const LossValues v = objective_.forward_backward(oi_, output_grads());
     networks_backward(model);
     return v;
   }
 
   /// Zeroes the parameter gradients, runs the networks in training mode and the objective.
   LossValues forward(Model& model, const StepInputs<T>& in) {
+    networks_forward(model, in);
+    return objective_.forward(oi_);
+  }
+
+  /// After `forward`: d total / d (D, Σ, poses) into the output gradients (set, not accumulated).
+  void objective_backward() { objective_.backward(output_grads()); }
+
+ private:
+  /// `forward` without the objective: the networks' outputs, and the objective's inputs in oi_.
+  void networks_forward(Model& model, const StepInputs<T>& in) {
     check(in.tgt && in.intrinsics && !in.refs.empty(), "TrainStep: target, references and intrinsics are required");
     if (kVit) check(in.features.size() == in.refs.size() + 1, "TrainStep: the ViT DepthNet needs the features of ",
                     in.refs.size() + 1, " frames, got ", in.features.size());
@@ -179,11 +192,14 @@ class TrainStep {
       depth_copy_.fold_statistics(depth);
       pose_copy_.fold_statistics(model.pose);
     }
-    ObjectiveInputs<T> oi;
+    ObjectiveInputs<T>& oi = oi_;
     oi.tgt_img = in.tgt;
     oi.intrinsics = in.intrinsics;
     oi.tgt_depth = &frames_[0].depth;
     oi.tgt_sigma = &frames_[0].sigma;
+    for (auto* v : {&oi.ref_imgs, &oi.ref_depths, &oi.ref_sigmas}) v->clear();
+    oi.poses.clear();
+    oi.poses_inv.clear();
     for (size_t k = 0; k < K; ++k) {
       oi.ref_imgs.push_back(in.refs[k]);
       oi.ref_depths.push_back(&frames_[k + 1].depth);
@@ -191,13 +207,12 @@ class TrainStep {
       oi.poses.push_back(&pairs_[2 * k].cache.pose);
       oi.poses_inv.push_back(&pairs_[2 * k + 1].cache.pose);
     }
-    return objective_.forward(oi);
   }
 
-  /// After `forward`: d total / d (D, Σ, poses) into the output gradients (set, not accumulated).
-  void objective_backward() {
+  /// The output gradients, zeroed, as the objective's destinations.
+  const ObjectiveGrads<T>& output_grads() {
     const size_t F = frames_.size(), K = pairs_.size() / 2;
-    ObjectiveGrads<T> og;
+    ObjectiveGrads<T>& og = og_;
     for (size_t f = 0; f < F; ++f) {
       resize_zero(frames_[f].d_depth, dims_of(frames_[f].depth));
       resize_zero(frames_[f].d_sigma, dims_of(frames_[f].sigma));
@@ -205,14 +220,19 @@ class TrainStep {
     for (auto& p : pairs_) resize_zero(p.d_pose, dims_of(p.cache.pose));
     og.tgt_depth = &frames_[0].d_depth;
     og.tgt_sigma = &frames_[0].d_sigma;
+    for (auto* v : {&og.ref_depths, &og.ref_sigmas}) v->clear();
+    og.poses.clear();
+    og.poses_inv.clear();
     for (size_t k = 0; k < K; ++k) {
       og.ref_depths.push_back(&frames_[k + 1].d_depth);
       og.ref_sigmas.push_back(&frames_[k + 1].d_sigma);
       og.poses.push_back(&pairs_[2 * k].d_pose);
       og.poses_inv.push_back(&pairs_[2 * k + 1].d_pose);
     }
-    objective_.backward(og);
+    return og;
   }
+
+ public:
 
   /// After `objective_backward`: the output gradients through both networks into the model's
   /// parameter gradients (accumulated over the DepthNet's frames and the PoseNet's pairs).
@@ -409,6 +429,8 @@ class TrainStep {
     return std::all_of(t.data(), t.data() + t.size(), [](T v) { return v == T(0); });
   }
   Objective<T> objective_;
+  ObjectiveInputs<T> oi_;  ///< the objective's inputs of the last forward (vectors reused)
+  ObjectiveGrads<T> og_;   ///< its gradient destinations
   std::vector<Frame> frames_;
   std::vector<Pair> pairs_;
   NetworkReplica<T, DepthNetwork> depth_copy_;
