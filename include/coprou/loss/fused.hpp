@@ -161,16 +161,23 @@ class FusedPairwise {
   /// sums and for its gradients. The masked means' 1/count is known only after the last row, so
   /// the gradients are formed with d_photo/C and d_geo in place of d_photo/(C·count) and
   /// d_geo/count, and `scale` is set to what they must be multiplied by to be backward's:
-  /// 1/count, or 0 where neither mean that has a weight is taken. `g` must be zero on entry.
-  /// Where one mean is taken and the other not (the `count` rule), g is zeroed again and
-  /// backward runs: scale 1.
+  /// 1/count, or 0 where neither mean that has a weight is taken. The reference maps and the
+  /// pose of `g` must be zero on entry; its target maps (tgt_depth, tgt_sigma) are overwritten
+  /// (every row is written once), so they need not be. Where one mean is taken and the other
+  /// not (the `count` rule), g is zeroed and backward runs: scale 1.
   PairwiseStats forward_backward(const LossConfig& cfg, const PairwiseInputs<T>& in, const FusedMaps<T>& m,
                                  double d_photo, double d_geo, const PairwiseGrads<T>& g, double& scale) {
     scale = 0;
-    if (d_photo == 0.0 && d_geo == 0.0) return forward(cfg, in, m);
+    if (d_photo == 0.0 && d_geo == 0.0) {
+      for (Tensor4<T>* t : {g.tgt_depth, g.tgt_sigma})
+        if (t) t->setZero();
+      return forward(cfg, in, m);
+    }
     sp_ = static_cast<T>(d_photo / 3.0);  // C = 3 (checked in pass)
     sg_ = static_cast<T>(d_geo);
+    overwrite_tgt_ = true;
     const PairwiseStats s = pass(cfg, in, m, &g);
+    overwrite_tgt_ = false;
     const bool want_p = d_photo != 0.0 && s.photo_mean.taken, want_g = d_geo != 0.0 && s.geo_mean.taken;
     const bool miss_p = d_photo != 0.0 && !s.photo_mean.taken, miss_g = d_geo != 0.0 && !s.geo_mean.taken;
     if (!want_p && !want_g) return s;  // nothing taken: the gradients are 0
@@ -196,6 +203,7 @@ class FusedPairwise {
     if (sp == T(0) && sg == T(0)) return;
     cfg_ = &cfg;
     combined_ = cfg.uncertainty == UncertaintyMode::combined;
+    overwrite_tgt_ = false;
     sp_ = sp;
     sg_ = sg;
     start_backward(B, H, W, g);
@@ -786,7 +794,9 @@ class FusedPairwise {
     T* Gm = row(23);  // [c][3][W] moment gradients of this row
     T* dSt = g.tgt_sigma && uses_sigma ? &(*g.tgt_sigma)(b, 0, r, 0) : nullptr;
     if (dSt && r + 1 < H) detail::prefetch_row(dSt + W, W);  // accumulated into below: cold
-    T* dS = row(44);  // d σ_eff's target-sigma part, added to dSt below
+    // d σ_eff's target-sigma part: written into dSt in one pass (its rows are written once),
+    // else into a row added to dSt below
+    T* dS = overwrite_tgt_ && dSt ? dSt : row(44);
     const T* h = row(5);
     const T *It = st.It + o, *Iw = st.Iw + o;
     const T *M = st.M, *diff = st.diff, *sigma = st.sigma, *ws = st.ws, *root = st.root, *rr = st.rr, *S = st.S;
@@ -868,7 +878,7 @@ class FusedPairwise {
       dS[q] = above * (d_sig[q] * num[q] / den[q]);
       dSraw[q] = above * clamp_ok * (d_sig[q] * ws[q] / den[q]);
     }
-    if (dSt)
+    if (dSt && dS != dSt)
       for (Index q = 0; q < W; ++q) dSt[q] += dS[q];
     if constexpr (with_ssim)
       for (int k = 0; k < 9; ++k) {
@@ -940,7 +950,7 @@ class FusedPairwise {
     const T sx = official ? T(W) / T(W - 1) : T(1), sy = official ? T(H) / T(H - 1) : T(1);
     const T yf = T(r);
     const T ry0 = c.Ki[1] * yf + c.Ki[2], ry1 = c.Ki[4] * yf + c.Ki[5], ry2 = c.Ki[7] * yf + c.Ki[8];
-    T* dd = row(42);
+    T* dd = overwrite_tgt_ && gD ? gD : row(42);  // as dS in backward_row
     T* pr = row(45);  // 6 rows: pose partials per pixel
     COPROU_SIMD
     for (Index q = 0; q < W; ++q) {
@@ -971,7 +981,7 @@ class FusedPairwise {
                               g2 * (d[6] * X0f + d[7] * X1f + d[8] * X2f);
       }
     }
-    if (gD)
+    if (gD && dd != gD)
       for (Index q = 0; q < W; ++q) gD[q] += dd[q];
     if (g.pose) {
       double* partial = &row_partials_[static_cast<size_t>(b * H + r) * 6];
@@ -987,6 +997,7 @@ class FusedPairwise {
 
   const LossConfig* cfg_ = nullptr;
   bool combined_ = false;
+  bool overwrite_tgt_ = false;  // forward_backward: the target maps' rows are set, not added to
   T sp_ = 0, sg_ = 0;
   T* grad_ = nullptr;
   T* rows_ = nullptr;

@@ -298,7 +298,7 @@ class Objective {
       parallel_for(static_cast<int64_t>(2 * K), [&](int64_t i) {
         const size_t j = size_t(i);
         stats[j] = terms_[j].forward_backward(cfg_, term_inputs_[j], d_level * cfg_.w_photo, d_level * cfg_.w_geo,
-                                              own_grads(j, dest[j]), fused, scale[j]);
+                                              own_grads(j, dest[j], false), fused, scale[j]);
       });
       clock.lap(&ObjectivePhaseTimes::terms_forward_backward);
       add_term_grads(dest, scale);
@@ -358,19 +358,23 @@ class Objective {
     return dest;
   }
 
-  /// Term i's own gradients, zeroed, for the maps `to` wants.
-  PairwiseGrads<T> own_grads(size_t i, const PairwiseGrads<T>& to) {
+  /// Term i's own gradients for the maps `to` wants, zeroed (the target maps only with
+  /// `zero_targets`: PairwiseTerm::forward_backward overwrites them).
+  PairwiseGrads<T> own_grads(size_t i, const PairwiseGrads<T>& to, bool zero_targets = true) {
     TermGrads& own = term_grads_[i];
     PairwiseGrads<T> pg;
-    auto bind4 = [](Tensor4<T>* target, Tensor4<T>& mine) -> Tensor4<T>* {
+    auto bind4 = [](Tensor4<T>* target, Tensor4<T>& mine, bool zero) -> Tensor4<T>* {
       if (!target) return nullptr;
-      resize_zero(mine, dims_of(*target));
+      if (zero)
+        resize_zero(mine, dims_of(*target));
+      else
+        ensure_shape(mine, dims_of(*target));
       return &mine;
     };
-    pg.tgt_depth = bind4(to.tgt_depth, own.tgt_depth);
-    pg.ref_depth = bind4(to.ref_depth, own.ref_depth);
-    pg.tgt_sigma = bind4(to.tgt_sigma, own.tgt_sigma);
-    pg.ref_sigma = bind4(to.ref_sigma, own.ref_sigma);
+    pg.tgt_depth = bind4(to.tgt_depth, own.tgt_depth, zero_targets);
+    pg.ref_depth = bind4(to.ref_depth, own.ref_depth, true);
+    pg.tgt_sigma = bind4(to.tgt_sigma, own.tgt_sigma, zero_targets);
+    pg.ref_sigma = bind4(to.ref_sigma, own.ref_sigma, true);
     if (to.pose) {
       resize_zero(own.pose, dims_of(*to.pose));
       pg.pose = &own.pose;

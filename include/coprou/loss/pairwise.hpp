@@ -108,13 +108,16 @@ class PairwiseTerm {
     return s;
   }
 
-  /// forward and backward(d_photo, d_geo) in one call, into `g` (zero on entry): `scale` times
-  /// what g then holds is what backward adds. The fused kernel does both in one pass
-  /// (FusedPairwise::forward_backward); the op-by-op path runs forward, then backward (scale 1).
+  /// forward and backward(d_photo, d_geo) in one call, into `g`: `scale` times what g then
+  /// holds is what backward adds. g's reference maps and pose must be zero on entry; its target
+  /// maps are overwritten. The fused kernel does both in one pass (FusedPairwise::
+  /// forward_backward); the op-by-op path zeroes the target maps, runs forward, then backward.
   PairwiseStats forward_backward(const LossConfig& cfg, const PairwiseInputs<T>& in, double d_photo, double d_geo,
                                  const PairwiseGrads<T>& g, bool allow_fused, double& scale) {
     fused_ = allow_fused && cfg.fused && !frozen_;
     if (!fused_) {
+      for (Tensor4<T>* t : {g.tgt_depth, g.tgt_sigma})
+        if (t) t->setZero();
       forward(cfg, in, false);
       backward(cfg, in, d_photo, d_geo, g);
       scale = 1.0;
