@@ -723,10 +723,17 @@ class FusedPairwise {
     // (it would sink the arithmetic into a branch); switches become exact identities instead:
     // σ = 1 and log σ = 0 without uncertainty, self weight 1 when off, gw = 1 − k·σ.
     T* lg = row(43);
-    if (uses_sigma)
-      for (Index q = 0; q < W; ++q) lg[q] = st.M[q] != T(0) ? std::log(st.sigma[q]) : T(0);
-    else
+    if (uses_sigma) {
+      // log σ through Eigen's packet log (vectorised; within an ulp or two of std::log, which
+      // GCC leaves scalar), 0 outside the mask
+      Eigen::Map<Eigen::Array<T, Eigen::Dynamic, 1>>(lg, W) =
+          Eigen::Map<const Eigen::Array<T, Eigen::Dynamic, 1>>(st.sigma, W).log();
+      const T* M = st.M;
+      COPROU_SIMD
+      for (Index q = 0; q < W; ++q) lg[q] = M[q] != T(0) ? lg[q] : T(0);
+    } else {
       std::fill_n(lg, W, T(0));
+    }
     T* PM = row(44);  // [c][W] photometric map values, 0 outside the mask (44, 45, 46)
     T* GE = row(47);  // geometry map values, 0 outside the mask
     const T *M = st.M, *diff = st.diff, *sigma = st.sigma, *rr = st.rr;
