@@ -285,7 +285,8 @@ TEST_CASE("AVX-512 blocks: the plan's rule, and permuted taps equal to the plane
 #endif
 
 #ifdef _OPENMP
-TEST_CASE("fused kernel: the same bytes with 1 and 2 threads, in two passes and in one", "[objective][fused][threads]") {
+TEST_CASE("fused kernel: the same bytes with 1 and 2 threads, in two passes and in one",
+          "[objective][fused][threads]") {
   const auto d = fixtures::random_inputs(46, 2, 20, 28);
   const LossConfig cfg = LossConfig::preset_config("coprou-official");
   auto bytes = [&](int threads, bool one_pass) {
