@@ -1,5 +1,7 @@
 // The C++ example of README.md, built and run by ctest (example_readme) so that it stays true.
 #include <coprou/coprou.hpp>
+#include <algorithm>
+#include <cmath>
 #include <iostream>
 #include <sys/stat.h>
 
@@ -28,6 +30,19 @@ int main(int argc, char** argv) {
   grads.tgt_depth = &d_depth;             // ask only for what you need
   objective.backward(grads);
   std::cout << "total " << v.total << ", |d total/d depth|_max " << d_depth.abs().maximum() << "\n";
+
+  v = objective.forward_backward(in, grads);  // or both in one call, as the trainer does
   // --- README snippet ends ---
-  return v.total == v.total ? 0 : 1;
+  // forward_backward added its gradient to d_depth's: twice backward's, up to rounding
+  coprou::Tensor4<double> once(depth.dimensions());
+  once.setZero();
+  grads.tgt_depth = &once;
+  objective.backward(grads);
+  double diff = 0, scale = 0;
+  for (coprou::Index i = 0; i < once.size(); ++i) {
+    diff = std::max(diff, std::abs(d_depth.data()[i] - 2 * once.data()[i]));
+    scale = std::max(scale, std::abs(once.data()[i]));
+  }
+  std::cout << "forward_backward: total " << v.total << ", max |its d depth - backward's| " << diff << "\n";
+  return v.total == v.total && scale > 0 && diff <= 1e-12 * scale ? 0 : 1;
 }
