@@ -11,10 +11,13 @@
 // row y − 2 then takes the column adjoint, the bilinear backward (scattered into the reference
 // depth and Σ, and to the sampling position) and the warp backward (target depth; per-row pose
 // partials in four interleaved double sums of a fixed order, then rows in order).
+// forward_backward, per image b: both in one pass, each row's backward right after its forward
+// (the row's state not recomputed), with the masked means' 1/count applied by the caller.
 // Every row pass is a loop over the pixels of the row with structure-of-arrays operands and no
-// branches (selects, gathers at clamped indices), so that the compiler vectorises it; only the
-// logarithms, the square roots, the double sums and the scatters run scalar. Everything runs serially inside the
-// calling term, so the results do not depend on the thread count. The test oracle is the
+// branches (selects, gathers at clamped indices), so that the compiler vectorises it (logarithms
+// and square roots through Eigen's packet functions); only the double sums and the scatters run
+// scalar. Everything runs serially inside the calling term, so the results do not depend on the
+// thread count. The test oracle is the
 // op-by-op term (tests/test_loss_fused.cpp: fused == op-by-op to 1e-10 in double under every
 // preset and switch).
 #pragma once
@@ -161,7 +164,8 @@ class FusedPairwise {
   /// sums and for its gradients. The masked means' 1/count is known only after the last row, so
   /// the gradients are formed with d_photo/C and d_geo in place of d_photo/(C·count) and
   /// d_geo/count, and `scale` is set to what they must be multiplied by to be backward's:
-  /// 1/count, or 0 where neither mean that has a weight is taken. The reference maps and the
+  /// 1/count, or 0 where neither mean that has a weight is taken (g then holds no gradient and
+  /// is to be left out, not multiplied: it may hold a NaN). The reference maps and the
   /// pose of `g` must be zero on entry; its target maps (tgt_depth, tgt_sigma) are overwritten
   /// (every row is written once), so they need not be. Where one mean is taken and the other
   /// not (the `count` rule), g is zeroed and backward runs: scale 1.

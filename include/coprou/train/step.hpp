@@ -233,7 +233,6 @@ class TrainStep {
   }
 
  public:
-
   /// After `objective_backward`: the output gradients through both networks into the model's
   /// parameter gradients (accumulated over the DepthNet's frames and the PoseNet's pairs).
   void networks_backward(Model& model) {
