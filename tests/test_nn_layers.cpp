@@ -188,6 +188,63 @@ TEST_CASE("Conv2d matches a direct convolution, reflection included", "[nn][conv
   }
 }
 
+TEST_CASE("Conv2d in bands of output rows matches a direct convolution, forward and backward", "[nn][conv]") {
+  // a 7x7/2 conv, one item a chunk, whose item has more column entries than a band: 14 output
+  // rows a band, the last band 11 rows
+  Rng rng(17);
+  const Index Ci = 3, Co = 4, H = 50, W = 61, k = 7, s = 2, p = 3;
+  for (auto mode : {nn::Padding::zeros, nn::Padding::reflect}) {
+    nn::Conv2d<double> conv(Ci, Co, k, s, p, true, mode);
+    const Index Ho = conv.out_size(H), Wo = conv.out_size(W), K = Ci * k * k;
+    REQUIRE(K * Ho * Wo > nn::Conv2d<double>::kBandScalars);
+    REQUIRE(nn::Conv2d<double>::band_rows(K, Ho, Wo) == 14);
+    conv.chunk_scalars = K * Ho * Wo;  // one item a chunk: the banded path
+    REQUIRE(conv.chunk_items(2, K * Ho * Wo) == 1);
+    fill_uniform(conv.weight.value, rng);
+    fill_uniform(conv.bias.value, rng);
+    Tensor4<double> x(2, Ci, H, W), y, dy(2, Co, Ho, Wo), dx(2, Ci, H, W);
+    fill_uniform(x, rng);
+    fill_uniform(dy, rng);
+    dx.setZero();
+    nn::ConvScratch<double> scratch;
+    conv.forward(x, y, scratch);
+    conv.backward(x, dy, &dx, scratch);
+    auto src = [&](Index i, Index n) -> Index {
+      if (i >= 0 && i < n) return i;
+      if (mode == nn::Padding::zeros) return -1;
+      return i < 0 ? -i : 2 * n - 2 - i;
+    };
+    Tensor4<double> y_ref(2, Co, Ho, Wo), dx_ref(2, Ci, H, W), dw_ref(Co, Ci, k, k);
+    dx_ref.setZero();
+    dw_ref.setZero();
+    std::vector<double> db_ref(Co, 0.0);
+    for (Index b = 0; b < 2; ++b)
+      for (Index o = 0; o < Co; ++o)
+        for (Index oy = 0; oy < Ho; ++oy)
+          for (Index ox = 0; ox < Wo; ++ox) {
+            double acc = conv.bias.value(o);
+            const double g = dy(b, o, oy, ox);
+            db_ref[o] += g;
+            for (Index c = 0; c < Ci; ++c)
+              for (Index ky = 0; ky < k; ++ky)
+                for (Index kx = 0; kx < k; ++kx) {
+                  const Index iy = src(oy * s - p + ky, H), ix = src(ox * s - p + kx, W);
+                  if (iy < 0 || ix < 0) continue;
+                  acc += conv.weight.value(o, c, ky, kx) * x(b, c, iy, ix);
+                  dw_ref(o, c, ky, kx) += g * x(b, c, iy, ix);
+                  dx_ref(b, c, iy, ix) += g * conv.weight.value(o, c, ky, kx);
+                }
+            y_ref(b, o, oy, ox) = acc;
+          }
+    for (Index i = 0; i < y.size(); ++i) REQUIRE(y.data()[i] == Approx(y_ref.data()[i]).epsilon(1e-12).margin(1e-12));
+    for (Index i = 0; i < dx.size(); ++i)
+      REQUIRE(dx.data()[i] == Approx(dx_ref.data()[i]).epsilon(1e-12).margin(1e-12));
+    for (Index i = 0; i < dw_ref.size(); ++i)
+      REQUIRE(conv.weight.grad.data()[i] == Approx(dw_ref.data()[i]).epsilon(1e-12).margin(1e-12));
+    for (Index o = 0; o < Co; ++o) REQUIRE(conv.bias.grad(o) == Approx(db_ref[o]).epsilon(1e-12));
+  }
+}
+
 TEST_CASE("Conv2d over chunks of the batch equals one item at a time", "[nn][conv]") {
   Rng rng(41);
   for (auto mode : {nn::Padding::zeros, nn::Padding::reflect})

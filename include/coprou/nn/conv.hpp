@@ -11,8 +11,9 @@
 //             dx_b += col2im(Wᵀ · dY) per item
 // A chunk holds as many batch items as fit in `chunk_scalars` column entries (at least one), so
 // layers with few output pixels (the deep stages, small images) run one GEMM with a long inner
-// dimension instead of B thin ones; large layers run one item at a time as before. The chunking
-// depends on the shapes only, never on the thread count.
+// dimension instead of B thin ones; large layers run one item at a time, and an item with more
+// than kBandScalars column entries in bands of its output rows. The chunking depends on the
+// shapes only, never on the thread count.
 // Padding: zeros, or reflection (PyTorch's ReflectionPad2d: index −i ↦ i, n−1+i ↦ n−1−i).
 // Reflection along a dimension of size 1 is undefined in PyTorch (it raises); coprou defines it
 // as replication: every padded cell repeats the only cell (a 32-row DepthNet input gives a
@@ -252,6 +253,17 @@ class Conv2d {
     return a == ConvAlgorithm::direct || (a == ConvAlgorithm::automatic && out_channels <= kDirectMaxOutChannels);
   }
 
+  /// Column entries of one im2col band: an item whose columns hold more (the 7×7 first
+  /// convolutions: 147 or 294 rows of 13312 columns at 416×128) is built and multiplied in
+  /// bands of whole output rows that stay in the core's cache instead of 16 MB passing through
+  /// memory. The bands depend on the shapes only; forward has the bits of one band (the GEMM's
+  /// columns are independent), the weight gradient sums over the bands in row order.
+  static constexpr Index kBandScalars = Index(1) << 16;
+  /// Output rows per band for K column rows of Ho × Wo outputs (Ho when one band holds them).
+  static Index band_rows(Index K, Index Ho, Index Wo) {
+    return K * Ho * Wo <= kBandScalars ? Ho : std::max<Index>(1, kBandScalars / (K * Wo));
+  }
+
   /// Column entries a chunk of batch items may fill (at least one whole item is always taken);
   /// 4 Mi scalars by default. Results do not depend on it beyond float rounding.
   Index chunk_scalars = Index(1) << 22;
@@ -287,9 +299,12 @@ class Conv2d {
         if (is_pointwise()) {
           product(false, out_channels, P, K, Wm.data(), false, x.data() + b0 * in_channels * P, false, Y.data());
         } else {
-          MatMap<T> cols = scratch.matrix(K, P);
-          im2col(x, b0, 1, cols.data());
-          product(false, out_channels, P, K, Wm.data(), false, cols.data(), false, Y.data());
+          for_bands(K, Ho, Wo, [&](Index oy0, Index oy1) {  // Y's columns of output rows oy0 … oy1−1
+            const Index Pb = (oy1 - oy0) * Wo;
+            T* cols = scratch.matrix(K, Pb).data();
+            im2col(x, b0, 1, cols, oy0, oy1);
+            product(false, out_channels, Pb, K, Wm.data(), K, false, cols, Pb, false, Y.data() + oy0 * Wo, P);
+          });
         }
         if (has_bias)
           for (Index o = 0; o < out_channels; ++o) Y.row(o).array() += bias.values()[o];
@@ -341,13 +356,16 @@ class Conv2d {
             product(true, in_channels, P, out_channels, Wm.data(), true, dY.data(), false, dx->data() + b0 * in_channels * P);
           continue;
         }
-        MatMap<T> cols = scratch.matrix(K, P);
-        im2col(x, b0, 1, cols.data());
-        product(true, out_channels, K, P, dY.data(), false, cols.data(), true, dWm.data());
-        if (dx) {  // the columns are spent: reuse them for dcols = Wᵀ·dY
-          product(false, K, P, out_channels, Wm.data(), true, dY.data(), false, cols.data());
-          col2im_add(cols.data(), b0, 1, *dx);
-        }
+        for_bands(K, Ho, Wo, [&](Index oy0, Index oy1) {
+          const Index Pb = (oy1 - oy0) * Wo;
+          T* cols = scratch.matrix(K, Pb).data();
+          im2col(x, b0, 1, cols, oy0, oy1);
+          product(true, out_channels, K, Pb, dY.data() + oy0 * Wo, P, false, cols, Pb, true, dWm.data(), K);
+          if (dx) {  // the columns are spent: reuse them for dcols = Wᵀ·dY
+            product(false, K, Pb, out_channels, Wm.data(), K, true, dY.data() + oy0 * Wo, P, false, cols, Pb);
+            col2im_add(cols, b0, 1, *dx, oy0, oy1);
+          }
+        });
         continue;
       }
       // gather dy[b0 + j] side by side
@@ -386,21 +404,23 @@ class Conv2d {
     const Index taps = winograd_taps(tile), Tt = winograd_tiles(tile, H, W), n = winograd_chunk(tile, B, H, W);
     const bool reflect = pad_mode == Padding::reflect, f4 = tile == 4;
     const T* b = has_bias ? bias.values() : nullptr;
-    T* U = scratch.winograd_u(taps * Co * Ci);
+    const Index SU = winograd::xi_stride<T>(Co * Ci);  // the ξ blocks' distances (winograd.hpp)
+    T* U = scratch.winograd_u(taps * SU);
     if (f4)
       winograd4::transform_weights(weight.values(), Co, Ci, U);
     else
       winograd::transform_weights(weight.values(), Co, Ci, U);
     for (Index b0 = 0; b0 < B; b0 += n) {
       const Index m = std::min(n, B - b0), Ts = m * Tt;
-      T* V = scratch.matrix(taps * Ci, Ts).data();
-      T* M = scratch.output(taps * Co, Ts).data();
+      const Index SV = winograd::xi_stride<T>(Ci * Ts), SM = winograd::xi_stride<T>(Co * Ts);
+      T* V = scratch.matrix(taps, SV).data();
+      T* M = scratch.output(taps, SM).data();
       if (f4)
         winograd4::input_transform(x, b0, m, reflect, V);
       else
         winograd::input_transform(x, b0, m, reflect, V);
       parallel_for(taps, [&](int64_t xi) {  // M[ξ] = U[ξ]·V[ξ]
-        gemm(false, Co, Ts, Ci, U + xi * Co * Ci, Ci, false, V + xi * Ci * Ts, Ts, false, M + xi * Co * Ts, Ts);
+        gemm(false, Co, Ts, Ci, U + xi * SU, Ci, false, V + xi * SV, Ts, false, M + xi * SM, Ts);
       });
       if (f4)
         winograd4::output_transform(M, b0, m, b, y);
@@ -429,17 +449,19 @@ class Conv2d {
     const Index taps = winograd_taps(tile), Tt = winograd_tiles(tile, H, W), n = winograd_chunk(tile, B, H, W);
     const bool reflect = pad_mode == Padding::reflect, f4 = tile == 4;
     if (has_bias) bias_gradient_add(dy);
-    T* U = scratch.winograd_u(taps * Co * Ci);
-    T* dU = scratch.winograd_du(taps * Co * Ci);
+    const Index SU = winograd::xi_stride<T>(Co * Ci);
+    T* U = scratch.winograd_u(taps * SU);
+    T* dU = scratch.winograd_du(taps * SU);
     if (f4)
       winograd4::transform_weights(weight.values(), Co, Ci, U);
     else
       winograd::transform_weights(weight.values(), Co, Ci, U);
-    std::fill_n(dU, taps * Co * Ci, T(0));
+    std::fill_n(dU, taps * SU, T(0));
     for (Index b0 = 0; b0 < B; b0 += n) {
       const Index m = std::min(n, B - b0), Ts = m * Tt;
-      T* V = scratch.matrix(taps * Ci, Ts).data();
-      T* dM = scratch.output(taps * Co, Ts).data();
+      const Index SV = winograd::xi_stride<T>(Ci * Ts), SM = winograd::xi_stride<T>(Co * Ts);
+      T* V = scratch.matrix(taps, SV).data();
+      T* dM = scratch.output(taps, SM).data();
       if (f4) {
         winograd4::output_adjoint(dy, b0, m, dM);
         winograd4::input_transform(x, b0, m, reflect, V);
@@ -448,10 +470,10 @@ class Conv2d {
         winograd::input_transform(x, b0, m, reflect, V);
       }
       parallel_for(taps, [&](int64_t xi) {
-        const T* dMx = dM + xi * Co * Ts;
-        T* Vx = V + xi * Ci * Ts;
-        gemm(true, Co, Ci, Ts, dMx, Ts, false, Vx, Ts, true, dU + xi * Co * Ci, Ci);  // dU[ξ] += dM[ξ]·V[ξ]ᵀ
-        if (dx) gemm(false, Ci, Ts, Co, U + xi * Co * Ci, Ci, true, dMx, Ts, false, Vx, Ts);  // V spent: dV = Uᵀ·dM
+        const T* dMx = dM + xi * SM;
+        T* Vx = V + xi * SV;
+        gemm(true, Co, Ci, Ts, dMx, Ts, false, Vx, Ts, true, dU + xi * SU, Ci);  // dU[ξ] += dM[ξ]·V[ξ]ᵀ
+        if (dx) gemm(false, Ci, Ts, Co, U + xi * SU, Ci, true, dMx, Ts, false, Vx, Ts);  // V spent: dV = Uᵀ·dM
       });
       if (dx && f4)
         winograd4::input_adjoint_add(V, b0, m, reflect, *dx, dx_add);
@@ -482,11 +504,20 @@ class Conv2d {
     if (lo > hi) lo = hi;
   }
 
-  // Items b0 … b0+m−1 side by side, row length L = m·Ho·Wo:
-  // cols[(c·k + ki)·k + kj, j·Ho·Wo + oy·Wo + ox] = x[b0 + j, c, oy·s − p + ki, ox·s − p + kj]
-  void im2col(const Tensor4<T>& x, Index b0, Index m, T* cols) const {
-    const Index H = x.dimension(2), W = x.dimension(3), Ho = out_size(H), Wo = out_size(W);
-    const Index k = kernel, P = Ho * Wo, L = m * P, s = stride, Wq = (W + s - 1) / s;
+  // band(oy0, oy1) for one item's bands of output rows, in row order (band_rows()).
+  template <typename Band>
+  static void for_bands(Index K, Index Ho, Index Wo, Band&& band) {
+    const Index rows = band_rows(K, Ho, Wo);
+    for (Index oy0 = 0; oy0 < Ho; oy0 += rows) band(oy0, std::min(Ho, oy0 + rows));
+  }
+
+  // Items b0 … b0+m−1 side by side, output rows oy0 … oy1−1 (default all) of each, row length
+  // L = m·P with P = (oy1 − oy0)·Wo:
+  // cols[(c·k + ki)·k + kj, j·P + (oy − oy0)·Wo + ox] = x[b0 + j, c, oy·s − p + ki, ox·s − p + kj]
+  void im2col(const Tensor4<T>& x, Index b0, Index m, T* cols, Index oy0 = 0, Index oy1 = -1) const {
+    const Index H = x.dimension(2), W = x.dimension(3), Wo = out_size(W);
+    if (oy1 < 0) oy1 = out_size(H);
+    const Index k = kernel, P = (oy1 - oy0) * Wo, L = m * P, s = stride, Wq = (W + s - 1) / s;
     parallel_items(m * in_channels, m * in_channels * k * k * P, [&](int64_t i) {
       const Index j = i / in_channels, c = i % in_channels;
       const T* plane = x.data() + ((b0 + j) * in_channels + c) * H * W;
@@ -495,10 +526,10 @@ class Conv2d {
       // (phase q holds cells q, q + s, …) so that each tap copies a contiguous run.
       T* phases = s > 1 ? thread_buffer<T, ThreadBufferSlot::conv_phases>(s * Wq) : nullptr;
       for (Index ki = 0; ki < k; ++ki)
-        for (Index oy = 0; oy < Ho; ++oy) {
+        for (Index oy = oy0; oy < oy1; ++oy) {
           const Index iy = source_index(oy * s - padding + ki, H);
           if (iy < 0) {
-            for (Index kj = 0; kj < k; ++kj) std::fill_n(base + (ki * k + kj) * L + oy * Wo, Wo, T(0));
+            for (Index kj = 0; kj < k; ++kj) std::fill_n(base + (ki * k + kj) * L + (oy - oy0) * Wo, Wo, T(0));
             continue;
           }
           const T* src = plane + iy * W;
@@ -506,7 +537,7 @@ class Conv2d {
             for (Index q = 0; q < s; ++q)
               for (Index t = 0, n = (W - q + s - 1) / s; t < n; ++t) phases[q * Wq + t] = src[t * s + q];
           for (Index kj = 0; kj < k; ++kj) {
-            T* out = base + (ki * k + kj) * L + oy * Wo;
+            T* out = base + (ki * k + kj) * L + (oy - oy0) * Wo;
             Index lo, hi;  // output columns that read inside the row: a plain copy
             valid_range(kj, W, Wo, lo, hi);
             for (Index ox = 0; ox < lo; ++ox) out[ox] = border(src, ox, kj, W);
@@ -521,10 +552,12 @@ class Conv2d {
     });
   }
 
-  // The adjoint of im2col: every column entry adds into the input cell it was copied from.
-  void col2im_add(const T* dcols, Index b0, Index m, Tensor4<T>& dx) const {
-    const Index H = dx.dimension(2), W = dx.dimension(3), Ho = out_size(H), Wo = out_size(W);
-    const Index k = kernel, P = Ho * Wo, L = m * P;
+  // The adjoint of im2col (of the same rows): every column entry adds into the input cell it was
+  // copied from.
+  void col2im_add(const T* dcols, Index b0, Index m, Tensor4<T>& dx, Index oy0 = 0, Index oy1 = -1) const {
+    const Index H = dx.dimension(2), W = dx.dimension(3), Wo = out_size(W);
+    if (oy1 < 0) oy1 = out_size(H);
+    const Index k = kernel, P = (oy1 - oy0) * Wo, L = m * P;
     // each (item, channel) writes only its own plane
     parallel_items(m * in_channels, m * in_channels * k * k * P, [&](int64_t i) {
       const Index j = i / in_channels, c = i % in_channels;
@@ -534,11 +567,11 @@ class Conv2d {
           const T* row = dcols + ((c * k + ki) * k + kj) * L + j * P;
           Index lo, hi;
           valid_range(kj, W, Wo, lo, hi);
-          for (Index oy = 0; oy < Ho; ++oy) {
+          for (Index oy = oy0; oy < oy1; ++oy) {
             const Index iy = source_index(oy * stride - padding + ki, H);
             if (iy < 0) continue;
             T* dst = plane + iy * W;
-            const T* in = row + oy * Wo;
+            const T* in = row + (oy - oy0) * Wo;
             if (hi > lo) {
               T* d0 = dst + lo * stride - padding + kj;
               if (stride == 1)

@@ -64,9 +64,8 @@ void gemm(bool accumulate, Index M, Index N, Index K, const T* A, Index lda, boo
   else detail::gemm_colmajor<T, RowMajor, RowMajor>(N, M, K, B, ldb, A, lda, C, ldc);
 }
 
-/// The same product on contiguous row-major buffers (row strides = the stored column counts),
-/// for callers that may run at the top level: inside a running parallel region or with one
-/// thread it is gemm() (serial, persistent panels); otherwise C is cut into tiles by its shape
+/// The same product (strides as gemm()), for callers that may run at the top level: inside a
+/// running parallel region or with one thread it is gemm() (serial, persistent panels); otherwise C is cut into tiles by its shape
 /// alone — column blocks when N ≥ M, else row blocks, 8 or fewer, multiples of 48 columns or 16
 /// rows — and the tiles run gemm() split over the threads. Eigen's serial blocking of the inner
 /// dimension depends on K alone, so a tile's values are those of the whole product
@@ -74,14 +73,14 @@ void gemm(bool accumulate, Index M, Index N, Index K, const T* A, Index lda, boo
 /// and no panel is allocated (Eigen's threaded product expression allocated its panels on every
 /// call: 16 % page faults in a B = 1 PoseNet forward).
 template <typename T>
-void product(bool accumulate, Index M, Index N, Index K, const T* A, bool transA, const T* B, bool transB, T* C) {
-  const Index lda = transA ? M : K, ldb = transB ? K : N;
+void product(bool accumulate, Index M, Index N, Index K, const T* A, Index lda, bool transA, const T* B, Index ldb,
+             bool transB, T* C, Index ldc) {
   const bool serial = max_threads() == 1
 #ifdef _OPENMP
                       || omp_in_parallel()
 #endif
       ;
-  if (serial) return gemm(accumulate, M, N, K, A, lda, transA, B, ldb, transB, C, N);
+  if (serial) return gemm(accumulate, M, N, K, A, lda, transA, B, ldb, transB, C, ldc);
   const bool by_columns = N >= M;
   const Index extent = by_columns ? N : M, unit = by_columns ? 48 : 16;
   const Index step = std::max(unit, (extent + 8 * unit - 1) / (8 * unit) * unit);
@@ -89,10 +88,16 @@ void product(bool accumulate, Index M, Index N, Index K, const T* A, bool transA
   parallel_for(tiles, [&](int64_t t) {
     const Index lo = t * step, n = std::min(step, extent - lo);
     if (by_columns)  // columns lo … lo+n of op(B) and of C
-      gemm(accumulate, M, n, K, A, lda, transA, transB ? B + lo * ldb : B + lo, ldb, transB, C + lo, N);
+      gemm(accumulate, M, n, K, A, lda, transA, transB ? B + lo * ldb : B + lo, ldb, transB, C + lo, ldc);
     else  // rows lo … lo+n of op(A) and of C
-      gemm(accumulate, n, N, K, transA ? A + lo : A + lo * lda, lda, transA, B, ldb, transB, C + lo * N, N);
+      gemm(accumulate, n, N, K, transA ? A + lo : A + lo * lda, lda, transA, B, ldb, transB, C + lo * ldc, ldc);
   });
+}
+
+/// product() on contiguous buffers: the row strides are the stored column counts.
+template <typename T>
+void product(bool accumulate, Index M, Index N, Index K, const T* A, bool transA, const T* B, bool transB, T* C) {
+  product(accumulate, M, N, K, A, transA ? M : K, transA, B, transB ? K : N, transB, C, N);
 }
 
 }  // namespace nn

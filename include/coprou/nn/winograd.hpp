@@ -12,7 +12,8 @@
 // onto the overlapping input blocks and folded through the padding (a reflected cell adds into
 // the cell it copied), dW += Gᵀ·dU·G.
 // Layout for a chunk of m batch items with TY×TX tiles each (TY = ⌈H/2⌉, TX = ⌈W/2⌉): tile
-// t = j·TY·TX + ty·TX + tx; V is [16][Cin][m·TY·TX], M [16][Cout][m·TY·TX], U [16][Cout][Cin].
+// t = j·TY·TX + ty·TX + tx; V is [16][Cin][m·TY·TX], M [16][Cout][m·TY·TX], U [16][Cout][Cin],
+// each ξ block xi_stride() scalars after the one before (a little more than its size).
 // Tiles past an odd H or W read zeros beyond the padding; their extra outputs are dropped.
 // Threads: the transforms run over (item, channel) and the 16 GEMMs over ξ, each GEMM serial
 // (Eigen does not nest inside a parallel region), so every value is computed the same way at
@@ -42,12 +43,24 @@ struct TilingOf {
 };
 using Tiling = TilingOf<2>;
 
+/// The distance (in scalars) between consecutive ξ blocks of U, V or M when a block holds n:
+/// n rounded up to whole cache lines, and to an odd number of them. The transforms read or write
+/// the 16 or 36 blocks at once, and when the distance was a multiple of 4 KiB (64 channels ×
+/// 832 tiles) all those streams fell in the same L1 sets: a 64-channel F(4×4) conv at 32×104 ran
+/// 23 % slower than at 28×104 per pixel. The layout changes, not a value.
+template <typename T>
+constexpr Index xi_stride(Index n) {
+  constexpr Index line = Index(64 / sizeof(T));
+  const Index lines = (n + line - 1) / line;
+  return (lines % 2 == 0 ? lines + 1 : lines) * line;
+}
+
 /// U[ξ][o][c] = (G·w[o][c]·Gᵀ)[ξ] for w [Cout, Cin, 3, 3]. Vectorised over c: w[o] is first
 /// turned into 9 rows of Cin, and each U[ξ][o] row is written as one contiguous run (writing the
 /// 16 values of one (o, c) at once strides by Cout·Cin, which at 512×512 hits one cache set).
 template <typename T>
 void transform_weights(const T* w, Index Cout, Index Cin, T* U) {
-  const Index OC = Cout * Cin;
+  const Index OC = Cout * Cin, SU = xi_stride<T>(OC);
   parallel_items(Cout, OC * 60, [&](int64_t o) {
     const T h = T(0.5);
     T* g = thread_buffer<T, ThreadBufferSlot::winograd_weights>(21 * Cin);  // g[k][c] (9 rows), then t = G·g (12 rows)
@@ -67,7 +80,7 @@ void transform_weights(const T* w, Index Cout, Index Cin, T* U) {
     }
     for (int a = 0; a < 4; ++a) {  // (G·g)·Gᵀ, row a of G·g
       const T *r0 = t + (3 * a) * Cin, *r1 = r0 + Cin, *r2 = r1 + Cin;
-      T *u0 = U + (4 * a) * OC + o * Cin, *u1 = u0 + OC, *u2 = u1 + OC, *u3 = u2 + OC;
+      T *u0 = U + (4 * a) * SU + o * Cin, *u1 = u0 + SU, *u2 = u1 + SU, *u3 = u2 + SU;
       for (Index c = 0; c < Cin; ++c) {
         u0[c] = r0[c];
         u1[c] = h * (r0[c] + r1[c] + r2[c]);
@@ -81,14 +94,14 @@ void transform_weights(const T* w, Index Cout, Index Cin, T* U) {
 /// dw[o][c] += Gᵀ·dU[·][o][c]·G, the adjoint of transform_weights (vectorised the same way).
 template <typename T>
 void weight_gradient_add(const T* dU, Index Cout, Index Cin, T* dw) {
-  const Index OC = Cout * Cin;
+  const Index OC = Cout * Cin, SU = xi_stride<T>(OC);
   parallel_items(Cout, OC * 60, [&](int64_t o) {
     const T h = T(0.5);
     T* z = thread_buffer<T, ThreadBufferSlot::winograd_weights>(21 * Cin);  // z = dU·G (12 rows: [a][k]), then g[k][c] (9 rows)
     T* g = z + 12 * Cin;
     for (int a = 0; a < 4; ++a) {
-      const T* u0 = dU + (4 * a) * OC + o * Cin;
-      const T *u1 = u0 + OC, *u2 = u1 + OC, *u3 = u2 + OC;
+      const T* u0 = dU + (4 * a) * SU + o * Cin;
+      const T *u1 = u0 + SU, *u2 = u1 + SU, *u3 = u2 + SU;
       T *z0 = z + (3 * a) * Cin, *z1 = z0 + Cin, *z2 = z1 + Cin;
       for (Index c = 0; c < Cin; ++c) {
         z0[c] = u0[c] + h * (u1[c] + u2[c]);
@@ -203,7 +216,7 @@ void input_transform(const Tensor4<T>& x, Index b0, Index m, bool reflect, T* V)
       const T *e0 = rows, *o0 = rows + E, *e1 = rows + 2 * E, *o1 = rows + 3 * E;
       const T *e2 = rows + 4 * E, *o2 = rows + 5 * E, *e3 = rows + 6 * E, *o3 = rows + 7 * E;
       T* out = V + c * Ts + j * Tt + ty * TX;
-      const Index S = C * Ts;  // stride between ξ
+      const Index S = xi_stride<T>(C * Ts);  // stride between ξ
       T *v0 = out, *v1 = out + S, *v2 = out + 2 * S, *v3 = out + 3 * S, *v4 = out + 4 * S, *v5 = out + 5 * S;
       T *v6 = out + 6 * S, *v7 = out + 7 * S, *v8 = out + 8 * S, *v9 = out + 9 * S, *v10 = out + 10 * S;
       T *v11 = out + 11 * S, *v12 = out + 12 * S, *v13 = out + 13 * S, *v14 = out + 14 * S, *v15 = out + 15 * S;
@@ -233,7 +246,7 @@ void output_transform(const T* M, Index b0, Index m, const T* bias, Tensor4<T>& 
     T* plane = y.data() + ((b0 + j) * Cout + o) * H * W;
     const T add = bias ? bias[o] : T(0);
     T* rows = thread_buffer<T, ThreadBufferSlot::winograd_rows>(4 * TX);  // output rows 0/1, even/odd columns
-    const Index S = Cout * Ts;
+    const Index S = xi_stride<T>(Cout * Ts);
     for (Index ty = 0; ty < TY; ++ty) {
       const T* p = M + o * Ts + j * Tt + ty * TX;
       T *ye0 = rows, *yo0 = rows + TX, *ye1 = rows + 2 * TX, *yo1 = rows + 3 * TX;
@@ -274,7 +287,7 @@ void output_adjoint(const Tensor4<T>& dy, Index b0, Index m, T* dM) {
     const Index j = i / Cout, o = i % Cout;
     const T* plane = dy.data() + ((b0 + j) * Cout + o) * H * W;
     T* rows = thread_buffer<T, ThreadBufferSlot::winograd_rows>(4 * TX);
-    const Index S = Cout * Ts;
+    const Index S = xi_stride<T>(Cout * Ts);
     for (Index ty = 0; ty < TY; ++ty) {
       for (int r = 0; r < 2; ++r) {
         T *ev = rows + 2 * r * TX, *od = ev + TX;
@@ -324,7 +337,7 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
     T* pad = thread_buffer<T, ThreadBufferSlot::winograd_plane>(PH * 2 * E + 16 * TX);
     T* dd = pad + PH * 2 * E;  // dd[r][s][t] of one tile row
     std::fill_n(pad, PH * 2 * E, T(0));
-    const Index S = C * Ts;
+    const Index S = xi_stride<T>(C * Ts);
     for (Index ty = 0; ty < TY; ++ty) {
       const T* p = dV + c * Ts + j * Tt + ty * TX;
       overlapping_blocks(TX, [&](Index t) {

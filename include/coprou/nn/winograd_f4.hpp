@@ -13,7 +13,7 @@
 // nn::Conv2d's rule (conv.hpp) picks it by shape alone, for float and double alike. Backward:
 // the exact adjoint of each transform, as in nn/winograd.hpp.
 // Layout: as nn/winograd.hpp with 36 positions: V [36][Cin][m·TY·TX], M [36][Cout][m·TY·TX],
-// U [36][Cout][Cin], TY = ⌈H/4⌉, TX = ⌈W/4⌉. Each padded row is split once into its 4 column
+// U [36][Cout][Cin] (ξ blocks xi_stride() apart), TY = ⌈H/4⌉, TX = ⌈W/4⌉. Each padded row is split once into its 4 column
 // phases (padded column 4t + r), so every tile's 6 columns are unit-stride loads over t.
 // Threads: as nn/winograd.hpp; results do not depend on the thread count.
 #pragma once
@@ -96,7 +96,7 @@ inline void gkt(T z0, T z1, T z2, T z3, T z4, T z5, T* g) {
 /// U[ξ][o][c] = (G·w[o][c]·Gᵀ)[ξ] for w [Cout, Cin, 3, 3], vectorised over c as in nn/winograd.hpp.
 template <typename T>
 void transform_weights(const T* w, Index Cout, Index Cin, T* U) {
-  const Index OC = Cout * Cin;
+  const Index OC = Cout * Cin, SU = winograd::xi_stride<T>(OC);
   parallel_items(Cout, OC * 120, [&](int64_t o) {
     T* g = thread_buffer<T, ThreadBufferSlot::winograd_weights>(27 * Cin);  // g[k][c] (9 rows), then G·g (18 rows)
     T* t = g + 9 * Cin;
@@ -113,7 +113,7 @@ void transform_weights(const T* w, Index Cout, Index Cin, T* U) {
       for (Index c = 0; c < Cin; ++c) {
         T u[6];
         gk(t[(3 * i) * Cin + c], t[(3 * i + 1) * Cin + c], t[(3 * i + 2) * Cin + c], u);
-        for (int j = 0; j < 6; ++j) U[(6 * i + j) * OC + o * Cin + c] = u[j];
+        for (int j = 0; j < 6; ++j) U[(6 * i + j) * SU + o * Cin + c] = u[j];
       }
   });
 }
@@ -121,15 +121,15 @@ void transform_weights(const T* w, Index Cout, Index Cin, T* U) {
 /// dw[o][c] += Gᵀ·dU[·][o][c]·G, the adjoint of transform_weights.
 template <typename T>
 void weight_gradient_add(const T* dU, Index Cout, Index Cin, T* dw) {
-  const Index OC = Cout * Cin;
+  const Index OC = Cout * Cin, SU = winograd::xi_stride<T>(OC);
   parallel_items(Cout, OC * 120, [&](int64_t o) {
     T* z = thread_buffer<T, ThreadBufferSlot::winograd_weights>(27 * Cin);  // z = dU·G (18 rows [i][k]), g (9 rows)
     T* g = z + 18 * Cin;
     for (int i = 0; i < 6; ++i)
       for (Index c = 0; c < Cin; ++c) {
-        const T* u = dU + (6 * i) * OC + o * Cin + c;
+        const T* u = dU + (6 * i) * SU + o * Cin + c;
         T r[3];
-        gkt(u[0], u[OC], u[2 * OC], u[3 * OC], u[4 * OC], u[5 * OC], r);
+        gkt(u[0], u[SU], u[2 * SU], u[3 * SU], u[4 * SU], u[5 * SU], r);
         for (int k = 0; k < 3; ++k) z[(3 * i + k) * Cin + c] = r[k];
       }
     for (int k = 0; k < 3; ++k)  // Gᵀ·(dU·G) over the rows
@@ -183,7 +183,7 @@ void input_transform(const Tensor4<T>& x, Index b0, Index m, bool reflect, T* V)
       else
         split_row(plane + sy * W, W, E, reflect, split + py * R);
     }
-    const Index S = C * Ts;  // stride between ξ
+    const Index S = winograd::xi_stride<T>(C * Ts);  // stride between ξ
     for (Index ty = 0; ty < TY; ++ty) {
       const T *r0 = split + 4 * ty * R, *r1 = r0 + R, *r2 = r1 + R, *r3 = r2 + R, *r4 = r3 + R, *r5 = r4 + R;
       T *c0 = comb, *c1 = c0 + R, *c2 = c1 + R, *c3 = c2 + R, *c4 = c3 + R, *c5 = c4 + R;
@@ -221,7 +221,7 @@ void output_transform(const T* M, Index b0, Index m, const T* bias, Tensor4<T>& 
     // s[a][x][t]: Aᵀ over the columns of row a (24 rows of TX); then the 4 output rows, phase x
     T* s = thread_buffer<T, ThreadBufferSlot::winograd_rows>(40 * TX);
     T* rows = s + 24 * TX;
-    const Index S = Cout * Ts;
+    const Index S = winograd::xi_stride<T>(Cout * Ts);
     for (Index ty = 0; ty < TY; ++ty) {
       const T* p = M + o * Ts + j * Tt + ty * TX;
       for (int ra = 0; ra < 6; ++ra) {
@@ -269,7 +269,7 @@ void output_adjoint(const Tensor4<T>& dy, Index b0, Index m, T* dM) {
     // q[r][x][t]: output row r of the tile row, column phase x; w[a][x][t] = A over the rows
     T* q = thread_buffer<T, ThreadBufferSlot::winograd_rows>(40 * TX);
     T* w = q + 16 * TX;
-    const Index S = Cout * Ts, full = W / 4;
+    const Index S = winograd::xi_stride<T>(Cout * Ts), full = W / 4;
     for (Index ty = 0; ty < TY; ++ty) {
       for (int r = 0; r < 4; ++r) {
         T* ph = q + r * 4 * TX;
@@ -322,7 +322,7 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
     T* pad = thread_buffer<T, ThreadBufferSlot::winograd_plane>(PH * R + 36 * TX);
     T* h = pad + PH * R;
     std::fill_n(pad, PH * R, T(0));
-    const Index S = C * Ts;
+    const Index S = winograd::xi_stride<T>(C * Ts);
     for (Index ty = 0; ty < TY; ++ty) {
       const T* p = dV + c * Ts + j * Tt + ty * TX;
       for (int ra = 0; ra < 6; ++ra) {  // B over the columns of row ra
