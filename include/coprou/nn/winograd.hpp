@@ -165,12 +165,19 @@ inline void split_row(const T* src, Index W, Index E, bool reflect, T* ev, T* od
     const Index s = padded_source(ix, W, reflect);
     return s < 0 ? T(0) : src[s];
   };
-  const Index ne = std::min(E, W / 2 + 1), no = std::min(E, (W + 1) / 2);
-  ev[0] = cell(-1);
-  for (Index t = 1; t < ne; ++t) ev[t] = src[2 * t - 1];
-  for (Index t = ne; t < E; ++t) ev[t] = cell(2 * t - 1);
-  for (Index t = 0; t < no; ++t) od[t] = src[2 * t];
-  for (Index t = no; t < E; ++t) od[t] = cell(2 * t);
+  auto edge = [&](Index t) {
+    ev[t] = cell(2 * t - 1);
+    od[t] = cell(2 * t);
+  };
+  // input columns 2t − 1 and 2t inside [0, W) for lo ≤ t < hi: both phases in one pass
+  const Index lo = std::min<Index>(1, E), hi = std::max(lo, std::min(E, (W + 1) / 2));
+  for (Index t = 0; t < lo; ++t) edge(t);
+  overlapping_blocks(hi - lo, [&](Index k) {  // a copy: blocks may overlap
+    const Index t = lo + k;
+    ev[t] = src[2 * t - 1];
+    od[t] = src[2 * t];
+  });
+  for (Index t = hi; t < E; ++t) edge(t);
 }
 
 /// Folds the PH rows of a padded plane's gradient into the H rows of dx: fold_row(py, add) for
@@ -267,10 +274,10 @@ void output_transform(const T* M, Index b0, Index m, const T* bias, Tensor4<T>& 
         if (yy >= H) break;
         T* dst = plane + yy * W;
         const T *ev = rows + 2 * r * TX, *od = ev + TX;
-        for (Index t = 0; t < W / 2; ++t) {
+        overlapping_blocks(W / 2, [&](Index t) {  // the phases interleaved (a copy)
           dst[2 * t] = ev[t];
           dst[2 * t + 1] = od[t];
-        }
+        });
         if (W % 2) dst[W - 1] = ev[TX - 1];
       }
     }
@@ -297,10 +304,10 @@ void output_adjoint(const Tensor4<T>& dy, Index b0, Index m, T* dM) {
           continue;
         }
         const T* src = plane + yy * W;
-        for (Index t = 0; t < W / 2; ++t) {
+        overlapping_blocks(W / 2, [&](Index t) {  // the row split into its phases (a copy)
           ev[t] = src[2 * t];
           od[t] = src[2 * t + 1];
-        }
+        });
         if (W % 2) {
           ev[TX - 1] = src[W - 1];
           od[TX - 1] = T(0);
@@ -374,12 +381,23 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
       T* dst = plane + sy * W;
       const T* ev = pad + py * 2 * E;
       const T* od = ev + E;
+      // ev[t] is input column 2t − 1 (t ≥ 1), od[t] column 2t; one cell each, so in one pass for
+      // 1 ≤ t < (W + 1)/2, then od[0] and, for an even W, ev[W/2]
+      const Index both = (W + 1) / 2;
       if (add_row) {
-        for (Index t = 1; 2 * t - 1 < W; ++t) dst[2 * t - 1] += ev[t];  // input columns 1, 3, …
-        for (Index t = 0; 2 * t < W; ++t) dst[2 * t] += od[t];          // input columns 0, 2, …
+        for (Index t = 1; t < both; ++t) {
+          dst[2 * t - 1] += ev[t];
+          dst[2 * t] += od[t];
+        }
+        dst[0] += od[0];
+        if (W % 2 == 0) dst[W - 1] += ev[W / 2];
       } else {
-        for (Index t = 1; 2 * t - 1 < W; ++t) dst[2 * t - 1] = ev[t];
-        for (Index t = 0; 2 * t < W; ++t) dst[2 * t] = od[t];
+        for (Index t = 1; t < both; ++t) {
+          dst[2 * t - 1] = ev[t];
+          dst[2 * t] = od[t];
+        }
+        dst[0] = od[0];
+        if (W % 2 == 0) dst[W - 1] = ev[W / 2];
       }
       if (!reflect) return;
       const Index left = padded_source(-1, W, true), right = padded_source(W, W, true);

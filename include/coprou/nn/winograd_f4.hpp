@@ -146,22 +146,31 @@ void weight_gradient_add(const T* dU, Index Cout, Index Cin, T* dw) {
 }
 
 // One padded row (input columns −1 … 4E − 2; beyond the padding zeros) split into its 4 phases,
-// phase r holding padded columns 4t + r (input column 4t + r − 1) for t < E: ph[r·E + t]. Read
-// straight from the row; only the cells outside it go through the padding rule.
+// phase r holding padded columns 4t + r (input column 4t + r − 1) for t < E: ph[r·E + t]. Where
+// all four read inside the row the phases are taken in one pass (one interleaved group of 4,
+// which the compiler deinterleaves with permutes: 4 loads a vector of each phase instead of 16);
+// only the cells outside it go through the padding rule.
 template <typename T>
 inline void split_row(const T* src, Index W, Index E, bool reflect, T* ph) {
   auto cell = [&](Index ix) {
     const Index s = winograd::padded_source(ix, W, reflect);
     return s < 0 ? T(0) : src[s];
   };
-  for (int r = 0; r < 4; ++r) {
-    T* out = ph + r * E;
-    const Index lo = r == 0 ? 1 : 0, hi = std::min(E, (W - r + 4) / 4);  // 0 ≤ 4t + r − 1 < W
-    for (Index t = 0; t < lo; ++t) out[t] = cell(4 * t + r - 1);
-    const T* s = src + r - 1;
-    for (Index t = lo; t < hi; ++t) out[t] = s[4 * t];
-    for (Index t = std::max(lo, hi); t < E; ++t) out[t] = cell(4 * t + r - 1);
-  }
+  auto edge = [&](Index t) {
+    for (int r = 0; r < 4; ++r) ph[r * E + t] = cell(4 * t + r - 1);
+  };
+  // input columns 4t − 1 … 4t + 2 inside [0, W) for lo ≤ t < hi
+  const Index lo = std::min<Index>(1, E), hi = std::max(lo, std::min(E, (W + 1) / 4));
+  for (Index t = 0; t < lo; ++t) edge(t);
+  T *p0 = ph, *p1 = ph + E, *p2 = ph + 2 * E, *p3 = ph + 3 * E;
+  winograd::overlapping_blocks(hi - lo, [&](Index k) {  // a copy: blocks may overlap
+    const Index t = lo + k;
+    p0[t] = src[4 * t - 1];
+    p1[t] = src[4 * t];
+    p2[t] = src[4 * t + 1];
+    p3[t] = src[4 * t + 2];
+  });
+  for (Index t = hi; t < E; ++t) edge(t);
 }
 
 /// V for items b0 … b0+m−1 of x [B, C, H, W].
@@ -248,9 +257,14 @@ void output_transform(const T* M, Index b0, Index m, const T* bias, Tensor4<T>& 
         if (yy >= H) break;
         T* dst = plane + yy * W;
         const T* ph = rows + r * 4 * TX;
+        const T *q0 = ph, *q1 = ph + TX, *q2 = ph + 2 * TX, *q3 = ph + 3 * TX;
         const Index full = W / 4;
-        for (Index t = 0; t < full; ++t)
-          for (int x = 0; x < 4; ++x) dst[4 * t + x] = ph[x * TX + t];
+        winograd::overlapping_blocks(full, [&](Index t) {  // the phases interleaved (a copy)
+          dst[4 * t] = q0[t];
+          dst[4 * t + 1] = q1[t];
+          dst[4 * t + 2] = q2[t];
+          dst[4 * t + 3] = q3[t];
+        });
         for (Index xx = 4 * full; xx < W; ++xx) dst[xx] = ph[(xx % 4) * TX + full];
       }
     }
@@ -279,8 +293,13 @@ void output_adjoint(const Tensor4<T>& dy, Index b0, Index m, T* dM) {
           continue;
         }
         const T* src = plane + yy * W;
-        for (Index t = 0; t < full; ++t)
-          for (int x = 0; x < 4; ++x) ph[x * TX + t] = src[4 * t + x];
+        T *q0 = ph, *q1 = ph + TX, *q2 = ph + 2 * TX, *q3 = ph + 3 * TX;
+        winograd::overlapping_blocks(full, [&](Index t) {  // the row split into its phases (a copy)
+          q0[t] = src[4 * t];
+          q1[t] = src[4 * t + 1];
+          q2[t] = src[4 * t + 2];
+          q3[t] = src[4 * t + 3];
+        });
         if (full < TX)
           for (int x = 0; x < 4; ++x) ph[x * TX + full] = 4 * full + x < W ? src[4 * full + x] : T(0);
       }
@@ -354,15 +373,36 @@ void input_adjoint_add(const T* dV, Index b0, Index m, bool reflect, Tensor4<T>&
       if (sy < 0) return;
       const T* ph = pad + py * R;
       T* dst = plane + sy * W;
-      for (int r = 0; r < 4; ++r) {  // padded column 4t + r is input column 4t + r − 1
+      // padded column 4t + r is input column 4t + r − 1: inside the row for lo_r ≤ t < hi_r; each
+      // input column takes one cell, so the phases may go in any order: where all four are
+      // inside (1 ≤ t < mid) in one interleaved pass, as split_row reads them
+      const Index mid = std::max<Index>(1, std::min(E, (W + 1) / 4));
+      auto phase = [&](int r, Index a, Index b) {
         const T* in = ph + r * E;
-        const Index lo = r == 0 ? 1 : 0, hi = std::min(E, (W - r + 4) / 4);
+        const Index lo = std::max<Index>(a, r == 0 ? 1 : 0), hi = std::min({b, E, (W - r + 4) / 4});
         T* d = dst + r - 1;
         if (add_row)
           for (Index t = lo; t < hi; ++t) d[4 * t] += in[t];
         else
           for (Index t = lo; t < hi; ++t) d[4 * t] = in[t];
-      }
+      };
+      const T *p0 = ph, *p1 = ph + E, *p2 = ph + 2 * E, *p3 = ph + 3 * E;
+      for (int r = 0; r < 4; ++r) phase(r, 0, 1);
+      if (add_row)
+        for (Index t = 1; t < mid; ++t) {
+          dst[4 * t - 1] += p0[t];
+          dst[4 * t] += p1[t];
+          dst[4 * t + 1] += p2[t];
+          dst[4 * t + 2] += p3[t];
+        }
+      else
+        for (Index t = 1; t < mid; ++t) {
+          dst[4 * t - 1] = p0[t];
+          dst[4 * t] = p1[t];
+          dst[4 * t + 1] = p2[t];
+          dst[4 * t + 2] = p3[t];
+        }
+      for (int r = 0; r < 4; ++r) phase(r, mid, E);
       if (!reflect) return;
       auto padded = [&](Index q) { return ph[(q % 4) * E + q / 4]; };  // padded column q
       dst[winograd::padded_source(-1, W, true)] += padded(0);
