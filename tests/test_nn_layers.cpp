@@ -529,6 +529,42 @@ TEST_CASE("Winograd and direct convolution give the same bytes with 1 and 2 thre
 #endif
 
 #ifdef _OPENMP
+// The banded im2col path (one item a chunk, more column entries than a band): forward runs the
+// bands on the threads, each serial; backward walks them in order with the threaded product.
+TEST_CASE("im2col in bands gives the same bytes with 1 and 2 threads", "[nn][conv]") {
+  Rng rng(83);
+  nn::Conv2d<float> conv(6, 16, 7, 2, 3, true, nn::Padding::zeros);
+  for (Index i = 0; i < conv.weight.value.size(); ++i) conv.weight.value.data()[i] = float(rng.uniform(-0.1, 0.1));
+  const Index H = 64, W = 90, Ho = conv.out_size(H), Wo = conv.out_size(W), K = 6 * 49;
+  conv.chunk_scalars = K * Ho * Wo;
+  REQUIRE(conv.chunk_items(2, K * Ho * Wo) == 1);
+  REQUIRE(nn::Conv2d<float>::band_rows(K, Ho, Wo) < Ho);
+  Tensor4<float> x(2, 6, H, W), dy(2, 16, Ho, Wo);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-1, 1));
+  for (Index i = 0; i < dy.size(); ++i) dy.data()[i] = float(rng.uniform(-1, 1));
+  std::vector<std::vector<float>> runs;
+  const int saved = omp_get_max_threads();
+  for (int threads : {1, 2}) {
+    omp_set_num_threads(threads);
+    nn::zero_grad<float>(conv);
+    nn::ConvScratch<float> scratch;
+    Tensor4<float> y, dx(dims_of(x));
+    dx.setZero();
+    conv.forward(x, y, scratch);
+    conv.backward(x, dy, &dx, scratch);
+    std::vector<float> out(y.data(), y.data() + y.size());
+    out.insert(out.end(), dx.data(), dx.data() + dx.size());
+    out.insert(out.end(), conv.weight.grad.data(), conv.weight.grad.data() + conv.weight.grad.size());
+    out.insert(out.end(), conv.bias.grad.data(), conv.bias.grad.data() + conv.bias.grad.size());
+    runs.push_back(out);
+  }
+  omp_set_num_threads(saved);
+  REQUIRE(runs[0].size() == runs[1].size());
+  CHECK(std::memcmp(runs[0].data(), runs[1].data(), runs[0].size() * sizeof(float)) == 0);
+}
+#endif
+
+#ifdef _OPENMP
 // nn::product at the top level cuts C into tiles run on the threads; each tile must hold the
 // bits of the one serial product (Eigen's inner blocking depends on K alone), in float and double,
 // for every transpose, with and without accumulation, with K above Eigen's block depth.

@@ -127,7 +127,7 @@ Tensor<To, Rank> cast_tensor(const Tensor<From, Rank>& t) {
 /// Which per-thread scratch buffer (thread_buffer) a caller uses: buffers of different slots are
 /// distinct, so code that holds one while it calls code that takes another uses its own slot.
 enum class ThreadBufferSlot { gemm_lhs, gemm_rhs, winograd_plane, winograd_rows, winograd_weights, conv_phases,
-                              conv_direct, ssim, fused_loss, smoothness };
+                              conv_band, conv_direct, ssim, fused_loss, smoothness };
 
 /// A per-thread buffer of at least n scalars for `slot`, aligned for Eigen's packets, grown (the
 /// old one freed first, so the peak is the new size) and never shrunk: no allocation once every

@@ -298,13 +298,20 @@ class Conv2d {
         MatMap<T> Y(y.data() + b0 * out_channels * P, out_channels, P);
         if (is_pointwise()) {
           product(false, out_channels, P, K, Wm.data(), false, x.data() + b0 * in_channels * P, false, Y.data());
-        } else {
-          for_bands(K, Ho, Wo, [&](Index oy0, Index oy1) {  // Y's columns of output rows oy0 … oy1−1
-            const Index Pb = (oy1 - oy0) * Wo;
-            T* cols = scratch.matrix(K, Pb).data();
+        } else if (const Index rows = band_rows(K, Ho, Wo); rows < Ho) {
+          // the bands over the threads, each serial in its thread's own columns: Y's columns of
+          // output rows oy0 … oy1−1 (the same bits at any thread count: no value depends on
+          // another band)
+          parallel_for((Ho + rows - 1) / rows, [&](int64_t i) {
+            const Index oy0 = i * rows, oy1 = std::min(Ho, oy0 + rows), Pb = (oy1 - oy0) * Wo;
+            T* cols = thread_buffer<T, ThreadBufferSlot::conv_band>(K * Pb);
             im2col(x, b0, 1, cols, oy0, oy1);
-            product(false, out_channels, Pb, K, Wm.data(), K, false, cols, Pb, false, Y.data() + oy0 * Wo, P);
+            gemm(false, out_channels, Pb, K, Wm.data(), K, false, cols, Pb, false, Y.data() + oy0 * Wo, P);
           });
+        } else {
+          MatMap<T> cols = scratch.matrix(K, P);
+          im2col(x, b0, 1, cols.data());
+          product(false, out_channels, P, K, Wm.data(), false, cols.data(), false, Y.data());
         }
         if (has_bias)
           for (Index o = 0; o < out_channels; ++o) Y.row(o).array() += bias.values()[o];
