@@ -255,13 +255,14 @@ class Conv2d {
 
   /// Column entries of one im2col band: an item whose columns hold more (the 7×7 first
   /// convolutions: 147 or 294 rows of 13312 columns at 416×128) is built and multiplied in
-  /// bands of whole output rows that stay in the core's cache instead of 16 MB passing through
-  /// memory. The bands depend on the shapes only; forward has the bits of one band (the GEMM's
-  /// columns are independent), the weight gradient sums over the bands in row order.
+  /// bands of whole output rows, at least two (one row of 416 columns made the GEMM too thin),
+  /// that stay in the core's cache instead of 16 MB passing through memory. The bands depend on
+  /// the shapes only; forward has the bits of one band (the GEMM's columns are independent), the
+  /// weight gradient sums over the bands in row order.
   static constexpr Index kBandScalars = Index(1) << 16;
   /// Output rows per band for K column rows of Ho × Wo outputs (Ho when one band holds them).
   static Index band_rows(Index K, Index Ho, Index Wo) {
-    return K * Ho * Wo <= kBandScalars ? Ho : std::max<Index>(1, kBandScalars / (K * Wo));
+    return K * Ho * Wo <= kBandScalars ? Ho : std::min(Ho, std::max<Index>(2, kBandScalars / (K * Wo)));
   }
 
   /// Column entries a chunk of batch items may fill (at least one whole item is always taken);
