@@ -493,18 +493,10 @@ TEST_CASE("automatic picks the direct path for 3x3 stride 1 pad 1 with at most 4
 }
 
 #ifdef _OPENMP
-// Winograd's GEMMs are split over ξ, each serial, and the direct path computes every value on one
-// thread, so 1 and 2 threads give the same bytes even at the top level.
-TEST_CASE("Winograd and direct convolution give the same bytes with 1 and 2 threads", "[nn][conv][winograd]") {
-  Rng rng(79);
-  nn::Conv2d<float> conv(32, 48, 3, 1, 1, true, nn::Padding::reflect);
-  for (Index i = 0; i < conv.weight.value.size(); ++i) conv.weight.value.data()[i] = float(rng.uniform(-0.1, 0.1));
-  Tensor4<float> x(3, 32, 21, 34), dy(3, 48, 21, 34);
-  for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-1, 1));
-  for (Index i = 0; i < dy.size(); ++i) dy.data()[i] = float(rng.uniform(-1, 1));
-  for (auto algo : {nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4, nn::ConvAlgorithm::direct}) {
-  conv.algorithm = algo;
-  REQUIRE((conv.uses_winograd(3, 21, 34) || conv.uses_direct()));
+// conv's forward and backward on x and dy with 1 and then 2 threads give the same bytes: y, dx and
+// the weight and bias gradients.
+void check_conv_bytes_at_1_and_2_threads(nn::Conv2d<float>& conv, const Tensor4<float>& x,
+                                         const Tensor4<float>& dy) {
   std::vector<std::vector<float>> runs;
   const int saved = omp_get_max_threads();
   for (int threads : {1, 2}) {
@@ -524,11 +516,24 @@ TEST_CASE("Winograd and direct convolution give the same bytes with 1 and 2 thre
   omp_set_num_threads(saved);
   REQUIRE(runs[0].size() == runs[1].size());
   CHECK(std::memcmp(runs[0].data(), runs[1].data(), runs[0].size() * sizeof(float)) == 0);
+}
+
+// Winograd's GEMMs are split over ξ, each serial, and the direct path computes every value on one
+// thread, so 1 and 2 threads give the same bytes even at the top level.
+TEST_CASE("Winograd and direct convolution give the same bytes with 1 and 2 threads", "[nn][conv][winograd]") {
+  Rng rng(79);
+  nn::Conv2d<float> conv(32, 48, 3, 1, 1, true, nn::Padding::reflect);
+  for (Index i = 0; i < conv.weight.value.size(); ++i) conv.weight.value.data()[i] = float(rng.uniform(-0.1, 0.1));
+  Tensor4<float> x(3, 32, 21, 34), dy(3, 48, 21, 34);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-1, 1));
+  for (Index i = 0; i < dy.size(); ++i) dy.data()[i] = float(rng.uniform(-1, 1));
+  for (auto algo : {nn::ConvAlgorithm::winograd, nn::ConvAlgorithm::winograd4, nn::ConvAlgorithm::direct}) {
+    conv.algorithm = algo;
+    REQUIRE((conv.uses_winograd(3, 21, 34) || conv.uses_direct()));
+    check_conv_bytes_at_1_and_2_threads(conv, x, dy);
   }
 }
-#endif
 
-#ifdef _OPENMP
 // The banded im2col path (one item a chunk, more column entries than a band): forward runs the
 // bands on the threads, each serial; backward walks them in order with the threaded product.
 TEST_CASE("im2col in bands gives the same bytes with 1 and 2 threads", "[nn][conv]") {
@@ -542,25 +547,7 @@ TEST_CASE("im2col in bands gives the same bytes with 1 and 2 threads", "[nn][con
   Tensor4<float> x(2, 6, H, W), dy(2, 16, Ho, Wo);
   for (Index i = 0; i < x.size(); ++i) x.data()[i] = float(rng.uniform(-1, 1));
   for (Index i = 0; i < dy.size(); ++i) dy.data()[i] = float(rng.uniform(-1, 1));
-  std::vector<std::vector<float>> runs;
-  const int saved = omp_get_max_threads();
-  for (int threads : {1, 2}) {
-    omp_set_num_threads(threads);
-    nn::zero_grad<float>(conv);
-    nn::ConvScratch<float> scratch;
-    Tensor4<float> y, dx(dims_of(x));
-    dx.setZero();
-    conv.forward(x, y, scratch);
-    conv.backward(x, dy, &dx, scratch);
-    std::vector<float> out(y.data(), y.data() + y.size());
-    out.insert(out.end(), dx.data(), dx.data() + dx.size());
-    out.insert(out.end(), conv.weight.grad.data(), conv.weight.grad.data() + conv.weight.grad.size());
-    out.insert(out.end(), conv.bias.grad.data(), conv.bias.grad.data() + conv.bias.grad.size());
-    runs.push_back(out);
-  }
-  omp_set_num_threads(saved);
-  REQUIRE(runs[0].size() == runs[1].size());
-  CHECK(std::memcmp(runs[0].data(), runs[1].data(), runs[0].size() * sizeof(float)) == 0);
+  check_conv_bytes_at_1_and_2_threads(conv, x, dy);
 }
 #endif
 
