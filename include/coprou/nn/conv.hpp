@@ -152,9 +152,10 @@ using MatMap = Eigen::Map<RowMatrix<T>>;
 template <typename T>
 using ConstMatMap = Eigen::Map<const RowMatrix<T>>;
 
-/// The im2col buffers of a network: the columns ([Cin·k·k, n·Ho·Wo] of one chunk of the batch)
-/// and the GEMM's output for chunks of several items, each grown to the largest conv that used it
-/// and never shrunk (no allocation once every conv has run). Backward reuses the columns for
+/// The im2col buffers of a network: the columns ([Cin·k·k, n·Ho·Wo] of one chunk of the batch,
+/// or of one band of an item's output rows in backward) and the GEMM's output for chunks of
+/// several items, each grown to the largest conv that used it and never shrunk (no allocation
+/// once every conv has run). Backward reuses the columns for
 /// Wᵀ·dY after dW is formed. Copying a ConvScratch copies nothing (scratch is not state): a copied
 /// network starts with empty buffers.
 template <typename T>

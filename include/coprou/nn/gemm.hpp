@@ -65,9 +65,10 @@ void gemm(bool accumulate, Index M, Index N, Index K, const T* A, Index lda, boo
 }
 
 /// The same product (strides as gemm()), for callers that may run at the top level: inside a
-/// running parallel region or with one thread it is gemm() (serial, persistent panels); otherwise C is cut into tiles by its shape
-/// alone — column blocks when N ≥ M, else row blocks, 8 or fewer, multiples of 48 columns or 16
-/// rows — and the tiles run gemm() split over the threads. Eigen's serial blocking of the inner
+/// running parallel region or with one thread it is gemm() (serial, persistent panels);
+/// otherwise C is cut into tiles by its shape alone — column blocks when N ≥ M, else row
+/// blocks, 8 or fewer, multiples of 48 columns or 16 rows — and the tiles run gemm() split over
+/// the threads. Eigen's serial blocking of the inner
 /// dimension depends on K alone, so a tile's values are those of the whole product
 /// (tests/test_nn_layers.cpp checks the bytes): the result does not depend on the thread count,
 /// and no panel is allocated (Eigen's threaded product expression allocated its panels on every
