@@ -17,9 +17,8 @@
 // branches (selects, gathers at clamped indices), so that the compiler vectorises it (logarithms
 // and square roots through Eigen's packet functions); only the double sums and the scatters run
 // scalar. Everything runs serially inside the calling term, so the results do not depend on the
-// thread count. The test oracle is the
-// op-by-op term (tests/test_loss_fused.cpp: fused == op-by-op to 1e-10 in double under every
-// preset and switch).
+// thread count. The test oracle is the op-by-op term (tests/test_loss_fused.cpp: fused ==
+// op-by-op to 1e-10 in double under every preset and switch).
 #pragma once
 
 #include <algorithm>

@@ -13,8 +13,9 @@
 // nn::Conv2d's rule (conv.hpp) picks it by shape alone, for float and double alike. Backward:
 // the exact adjoint of each transform, as in nn/winograd.hpp.
 // Layout: as nn/winograd.hpp with 36 positions: V [36][Cin][m·TY·TX], M [36][Cout][m·TY·TX],
-// U [36][Cout][Cin] (ξ blocks xi_stride() apart), TY = ⌈H/4⌉, TX = ⌈W/4⌉. Each padded row is split once into its 4 column
-// phases (padded column 4t + r), so every tile's 6 columns are unit-stride loads over t.
+// U [36][Cout][Cin] (ξ blocks xi_stride() apart), TY = ⌈H/4⌉, TX = ⌈W/4⌉. Each padded row is
+// split once into its 4 column phases (padded column 4t + r), so every tile's 6 columns are
+// unit-stride loads over t.
 // Threads: as nn/winograd.hpp; results do not depend on the thread count.
 #pragma once
 
